@@ -1,0 +1,221 @@
+"""The design conditions (24) and (27) as NumPy functions, and the coordinates they live in.
+
+This is the single home of Eqs. (24)-(27): the LMI solver builds its constraints by evaluating
+these functions on a basis of the decision variables, and the verifier evaluates them at the
+returned solution.  No solver is imported here.
+
+Normalised coordinates
+----------------------
+Relaxation (27) is not invariant to a change of state coordinates, so W needs stated units.
+dea-ic writes (24) and (27) for the augmented plant in *normalised coordinates*:
+
+    x~ = T^-1 x_a,   f~ = f / f_ref,   z~ = z / f_ref,   u~ = u / u_ref
+
+with T = diag(t) and
+
+=========  ========================  ============================================
+state      unit t                    meaning of one normalised unit
+=========  ========================  ============================================
+x_s        1 / omega_k   (mm s)      omega_k x_s = 1 mm of integrated error
+x_i1       1 mm                      1 mm of desired displacement
+x_i2       omega_n*  (mm/s)          desired velocity of 1 mm at omega_n* = sqrt(k*/m*)
+x1         1 mm                      1 mm of displacement
+x2         omega_ref (mm/s)          velocity of 1 mm at the plant's frequency scale
+x3         x3_ref (-)                relaxed viscoelastic strain of 1 mm of displacement
+=========  ========================  ============================================
+
+omega_ref is the median over the design grid of the spectral radius of A(y) (4), x3_ref the
+median of |a31(y) / a33(y)|, f_ref = k*(y0*) x 1 mm (the force that deflects the desired spring
+by 1 mm) and u_ref = v_max^2.  The same f_ref on f and z leaves the gain f -> z, and so lambda,
+unchanged.  W weights K~ = u_ref^-1 K T_m, the gain from normalised states to the fraction of
+the voltage-squared range: ||K~|| = 1 means that 1 mm (or its equivalent in each state) of
+error commands the full range v_max^2.  W = I is therefore a statement in these units.
+
+Time scaling (numerical only)
+-----------------------------
+The solver additionally sees time in units of 1/omega_t, omega_t = sqrt(omega_ref omega_slow)
+with omega_slow the slowest designed rate (omega_k, and omega_n* for (10)): A and B are divided
+by omega_t and the decision variables are P/omega_t and Y/omega_t.  Congruence with
+diag(I/omega_t, I, I) maps (24) onto itself, and (27) is written with the matching factors, so
+this substitution is exact: it changes the conditioning, not the problem or K.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..model.augmented import AugmentedPlant
+
+
+@dataclass(frozen=True)
+class Normalisation:
+    """State, force and input scales of the normalised coordinates (see module docstring).
+
+    Attributes
+    ----------
+    t : (n_a,)
+        Unit of each augmented state in physical units.
+    f_ref_N, u_ref_kV2 : float
+    omega_ref_rad_per_s : float
+    """
+
+    t: np.ndarray
+    f_ref_N: float
+    u_ref_kV2: float
+    omega_ref_rad_per_s: float
+    time_scale_rad_per_s: float
+    d: np.ndarray | None = None
+
+    def balanced(self, d: np.ndarray) -> "Normalisation":
+        """Same normalised coordinates, solver coordinates rescaled by the diagonal ``d`` (n_a,)."""
+        return Normalisation(self.t, self.f_ref_N, self.u_ref_kV2, self.omega_ref_rad_per_s,
+                             self.time_scale_rad_per_s, np.asarray(d, dtype=float))
+
+    def apply(self, aug: AugmentedPlant) -> "NormalisedPlant":
+        """Exact change of coordinates (and of time scale) of the augmented plant (15) into the
+        solver coordinates x^ = D^-1 T^-1 x_a."""
+        d = np.ones(aug.n_a) if self.d is None else self.d
+        t = self.t * d
+        w = self.time_scale_rad_per_s
+        A = aug.A_a * (t[None, None, :] / t[None, :, None]) / w  # T^-1 A T, time in 1/omega_t
+        return NormalisedPlant(
+            y_mm=aug.y_mm,
+            A=A,
+            B_f=aug.B_fa / t[None, :] * self.f_ref_N / w,
+            B_u=aug.B_ua / t[None, :] * self.u_ref_kV2 / w,
+            C_z=aug.C_za * t[None, :] / self.f_ref_N,
+            D_f=aug.D_fa.copy(),
+            n_m=aug.n_m,
+            time_scale=w,
+            d=d,
+        )
+
+    def gain_from_solver(self, K_hat: np.ndarray) -> np.ndarray:
+        """K~ (normalised) from the solver-coordinate gain K^ = Y^ P1^-1: K~ = K^ D_m^-1."""
+        d = np.ones(self.t.size) if self.d is None else self.d
+        return np.asarray(K_hat) / d[: np.shape(K_hat)[-1]]
+
+    def gain_to_physical(self, K_tilde: np.ndarray) -> np.ndarray:
+        """K = u_ref K~ T_m^-1 (kV^2 per unit of each measurable state)."""
+        return self.u_ref_kV2 * np.asarray(K_tilde) / self.t[: K_tilde.shape[-1]]
+
+    def gain_to_normalised(self, K: np.ndarray) -> np.ndarray:
+        return np.asarray(K) * self.t[: K.shape[-1]] / self.u_ref_kV2
+
+
+@dataclass(frozen=True)
+class NormalisedPlant:
+    """Augmented plant (15) in normalised coordinates, grid point on axis 0.
+
+    A (N, n_a, n_a), B_f (N, n_a), B_u (N, n_a), C_z (N, n_a), D_f (N,).
+    """
+
+    y_mm: np.ndarray
+    A: np.ndarray
+    B_f: np.ndarray
+    B_u: np.ndarray
+    C_z: np.ndarray
+    D_f: np.ndarray
+    n_m: int
+    time_scale: float = 1.0
+    d: np.ndarray | None = None
+
+    @property
+    def N(self) -> int:
+        return self.y_mm.size
+
+    @property
+    def lmi_size(self) -> int:
+        """Side of the matrix in (24): n_m + 1 (x3) + 1 (f) + 1 (z)."""
+        return self.n_m + 3
+
+
+def normalisation_for(aug: AugmentedPlant, plant, profile, shaping, v_max_kV: float) -> Normalisation:
+    """The normalised coordinates of the module docstring for this design problem."""
+    y = aug.y_mm
+    A = plant.A(y)
+    omega_ref = float(np.median(np.max(np.abs(np.linalg.eigvals(A)), axis=1)))
+    x3_ref = float(np.median(np.abs(plant.a31(y) / plant.a33(y))))
+    t = [1.0 / shaping.omega_k_rad_per_s]
+    if profile.is_dynamic:
+        t += [1.0, float(np.sqrt(profile.k_star_N_per_mm / profile.m_star_N_s2_per_mm))]
+    t += [1.0, omega_ref, x3_ref]
+    f_ref = float(profile.k_star(np.array([profile.y0_star_mm]))[0]) * 1.0
+    omega_slow = shaping.omega_k_rad_per_s
+    if profile.is_dynamic:
+        omega_slow = min(omega_slow, t[2])
+    return Normalisation(t=np.array(t), f_ref_N=f_ref, u_ref_kV2=v_max_kV**2, omega_ref_rad_per_s=omega_ref,
+                         time_scale_rad_per_s=float(np.sqrt(omega_ref * omega_slow)))
+
+
+def sym(M: np.ndarray) -> np.ndarray:
+    """He{M} = M + M^T on the last two axes."""
+    return M + np.swapaxes(M, -1, -2)
+
+
+def lmi24(npl: NormalisedPlant, P1: np.ndarray, P2: np.ndarray, Y: np.ndarray, lam2) -> np.ndarray:
+    """Left-hand side of (24) at every grid point, shape (N, n_m + 3, n_m + 3).
+
+    Parameters
+    ----------
+    P1 : (n_m, n_m), P2 : (1, 1), Y : (n_m,), lam2 : float
+        Decision variables of (22)-(23) and lambda^2, in normalised coordinates.
+
+    Notes
+    -----
+    Rows/columns (x_m, x3, f, z); (24) requires the result to be negative definite::
+
+        [ H           A12 P2 + P1 A21^T   B_1f    P1 C_1z^T ]
+        [ .           He{A22 P2}          0       0         ]
+        [ .           .                   -I      D_f^T     ]
+        [ .           .                   .       -lam^2 I  ]
+
+    with H = He{A11 P1 - B_1u Y} (25).  z does not depend on x3, so C_z = [C_1z, 0].
+    """
+    m = npl.n_m
+    N = npl.N
+    A11, A12 = npl.A[:, :m, :m], npl.A[:, :m, m:]
+    A21, A22 = npl.A[:, m:, :m], npl.A[:, m:, m:]
+    B1u, B1f, C1z = npl.B_u[:, :m], npl.B_f[:, :m], npl.C_z[:, :m]
+    n = m + 3
+    L = np.zeros((N, n, n))
+    H = sym(A11 @ P1 - B1u[:, :, None] * Y[None, None, :])  # (25)
+    L[:, :m, :m] = H
+    L12 = A12 @ P2 + P1 @ np.swapaxes(A21, 1, 2)  # (24), block (1,2)
+    L[:, :m, m:m + 1] = L12
+    L[:, m:m + 1, :m] = np.swapaxes(L12, 1, 2)
+    L[:, m:m + 1, m:m + 1] = sym(A22 @ P2)
+    L[:, :m, m + 1] = B1f
+    L[:, m + 1, :m] = B1f
+    PC = np.einsum("ij,nj->ni", P1, C1z)
+    L[:, :m, m + 2] = PC
+    L[:, m + 2, :m] = PC
+    L[:, m + 1, m + 1] = -1.0
+    L[:, m + 1, m + 2] = npl.D_f
+    L[:, m + 2, m + 1] = npl.D_f
+    L[:, m + 2, m + 2] = -lam2
+    return L
+
+
+def lmi27(P1: np.ndarray, Y: np.ndarray, gamma2, W: np.ndarray, npl: NormalisedPlant) -> np.ndarray:
+    """Left-hand side of (27), shape (n_m + 1, n_m + 1); (27) requires it positive definite.
+
+    [[P1~ W^-T + W^-1 P1~ - I, Y~^T], [Y~, gamma^2]] in normalised coordinates; by Proposition 1
+    it implies ||K~ W|| < gamma (28).  ``P1``, ``Y`` are the solver variables; with the solver
+    scaling D_m and time scale omega_t, P1~ = omega_t D_m P1 D_m and Y~ = omega_t Y D_m, which
+    restores the normalised (27) exactly.
+    """
+    m = P1.shape[0]
+    Wi = np.linalg.inv(W)
+    w = npl.time_scale
+    d = np.ones(m) if npl.d is None else npl.d[:m]
+    P1n = w * (d[:, None] * P1 * d[None, :])
+    Yn = w * Y * d
+    out = np.zeros((m + 1, m + 1))
+    out[:m, :m] = P1n @ Wi.T + Wi @ P1n - np.eye(m)  # (27)
+    out[:m, m] = Yn
+    out[m, :m] = Yn
+    out[m, m] = gamma2
+    return out

@@ -1,0 +1,76 @@
+"""Spec sections -> model objects (Plant, Profile, ShapingFilter).  Reads dataclasses only."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..errors import SpecError
+from ..spec import PlantSpec, ProfileSpec, ShapingSpec, Spec
+from .plant import IdentifiedPlant, Plant, ReferencePlant
+from .profiles import Profile, msd_from_tau_delta
+from .shaping import ShapingFilter
+
+
+def plant_from_spec(ps: PlantSpec) -> Plant:
+    """The reference plant with the spec's parameters, or the identified polynomial plant."""
+    if ps.kind == "reference":
+        return ReferencePlant(**dataclasses.asdict(ps.reference))
+    ident = ps.identified
+    return IdentifiedPlant(
+        m_g=ident.m_g,
+        a21_coef=tuple(map(float, ident.a21)), a22_coef=tuple(map(float, ident.a22)),
+        a23_coef=tuple(map(float, ident.a23)), a31_coef=tuple(map(float, ident.a31)),
+        a33_coef=tuple(map(float, ident.a33)), b21_coef=tuple(map(float, ident.b21)),
+        Ce_nF_coef=tuple(map(float, ident.Ce_nF)), Re_kohm_coef=tuple(map(float, ident.Re_kohm)),
+    )
+
+
+def profile_from_spec(ps: ProfileSpec) -> Profile:
+    """Profile (8) from its spec; a msd given as (tau, delta) is converted as in Sec. IV-E."""
+    if ps.kind == "msd":
+        if ps.tau_s is not None:
+            m, b = msd_from_tau_delta(ps.k_star_N_per_mm, ps.tau_s, ps.delta)
+        else:
+            m, b = ps.m_star_N_s2_per_mm, ps.b_star_N_s_per_mm
+        return Profile("msd", ps.k_star_N_per_mm, ps.y0_star_mm, m_star_N_s2_per_mm=m, b_star_N_s_per_mm=b)
+    return Profile(ps.kind, ps.k_star_N_per_mm, ps.y0_star_mm, alpha_per_mm=ps.alpha_per_mm if ps.kind != "linear" else 0.0)
+
+
+def shaping_from_spec(ss: ShapingSpec) -> ShapingFilter:
+    return ShapingFilter(ss.omega_k_rad_per_s, ss.M_s)
+
+
+def weight_matrix(spec: Spec, n_m: int) -> np.ndarray:
+    """W of (27) from ``design.W``: identity, a diagonal list or a full matrix; must be > 0."""
+    W = spec.design.W
+    if W == "identity":
+        return np.eye(n_m)
+    arr = np.array(W, dtype=float)
+    if arr.ndim == 1:
+        if arr.size != n_m:
+            raise SpecError(f"design.W: a diagonal of {arr.size} entries given; this profile has n_m = {n_m} "
+                            f"measurable states")
+        arr = np.diag(arr)
+    if arr.shape != (n_m, n_m):
+        raise SpecError(f"design.W: shape {arr.shape} given; allowed: {n_m} x {n_m}")
+    if not np.allclose(arr, arr.T) or np.linalg.eigvalsh(0.5 * (arr + arr.T)).min() <= 0:
+        raise SpecError("design.W: must be symmetric positive definite (W > 0 in Proposition 1)")
+    return arr
+
+
+def check_plant_on_domain(plant: Plant, y_mm: np.ndarray) -> None:
+    """Reject plants that the design cannot use on the domain (identified fits out of range)."""
+    checks = {
+        "plant: b21(y) must be positive on the design domain (voltage must push towards larger y)": plant.b21(y_mm) > 0,
+        "plant: a33(y) must be negative on the design domain (A22 Hurwitz, needed by (24))": plant.a33(y_mm) < 0,
+        "plant: Ce(y) must be positive on the design domain": plant.Ce_nF(y_mm) > 0,
+        "plant: Re(y) must be positive on the design domain": plant.Re_kohm(y_mm) > 0,
+    }
+    for msg, ok in checks.items():
+        if not np.all(ok):
+            bad = y_mm[~np.asarray(ok)]
+            raise SpecError(f"{msg}; violated at y = {bad[0]:.3g} mm" + (f" .. {bad[-1]:.3g} mm" if bad.size > 1 else ""))
+    if plant.m_kg <= 0:
+        raise SpecError("plant: mass must be positive")
