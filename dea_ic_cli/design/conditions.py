@@ -126,6 +126,12 @@ class NormalisedPlant:
     def N(self) -> int:
         return self.y_mm.size
 
+    def subset(self, idx) -> "NormalisedPlant":
+        """The same plant on the grid points ``idx`` only."""
+        idx = np.atleast_1d(idx)
+        return NormalisedPlant(self.y_mm[idx], self.A[idx], self.B_f[idx], self.B_u[idx], self.C_z[idx],
+                               self.D_f[idx], self.n_m, self.time_scale, self.d)
+
     @property
     def lmi_size(self) -> int:
         """Side of the matrix in (24): n_m + 1 (x3) + 1 (f) + 1 (z)."""

@@ -1,0 +1,238 @@
+"""From a parsed spec to a verified interaction-control gain: grid, augmented plant (13),
+LMI problem (24), (27), K = Y P1^-1 (32), independent verification.
+
+Outcomes (``Design.status``): 'designed' (solved and every verification check passed),
+'infeasible' (the solver certified infeasibility; ``advice`` says what binds),
+'numerically_unsolved' (no solver on the ladder reached an answer), and
+'verification_failed' (an answer that did not pass the NumPy checks; never reported as a success).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..model.augmented import AugmentedPlant, build_augmented
+from ..model.build import check_plant_on_domain, plant_from_spec, profile_from_spec, shaping_from_spec, weight_matrix
+from ..model.plant import Plant
+from ..model.profiles import Profile
+from ..model.shaping import ShapingFilter
+from ..model.statics import RegionCheck, profile_region_check, reachable_interval, unstable_band
+from ..spec import ForceSpec, LoadedSpec
+from .conditions import Normalisation, normalisation_for
+from .lmi import INFEASIBLE, SOLVED, Attempt, LmiSolution, solve_lmi
+from .verify import Verification, verify_design
+
+log = logging.getLogger(__name__)
+
+DESIGNED, VERIFICATION_FAILED = "designed", "verification_failed"
+DIAGNOSIS_POINTS = 7
+"""Grid points solved one at a time when the whole problem is infeasible."""
+
+
+@dataclass(frozen=True)
+class Design:
+    """A synthesis result with everything needed to re-check and to use it.
+
+    Attributes
+    ----------
+    status : {'designed', 'infeasible', 'numerically_unsolved', 'verification_failed'}
+    K : (n_m,) or None
+        Physical gain of u = -K x_m (18), kV^2 per unit of each x_m entry (see ``state_units``).
+    K_tilde : (n_m,) or None
+        Gain in normalised coordinates (the one W weighs).
+    gamma : float or None
+        Certified bound of (27)-(28) on ||K~ W||.
+    norm_KW : float or None
+        Actual ||K~ W||.
+    lam : float
+        L2-gain bound lambda of (24).
+    W : (n_m, n_m)
+    P1, P2, Y : solver-coordinate decision variables (None unless solved)
+    normalisation : Normalisation
+    y_grid_mm : (N,) design grid;  aug : AugmentedPlant on it
+    verification : Verification or None
+    attempts : tuple of Attempt (both solves of the balancing pass)
+    timings_s : dict with 'build', 'solve', 'verify', 'total'
+    warnings : tuple of str
+    advice : str
+        What to change when not designed.
+    region : RegionCheck or None
+    unstable_band_0V_mm, unstable_band_vmax_mm : list of (y0, y1)
+    reachable_mm : (y0, y1) or None
+    state_names, state_units : tuple of str (x_m)
+    """
+
+    status: str
+    K: np.ndarray | None
+    K_tilde: np.ndarray | None
+    gamma: float | None
+    norm_KW: float | None
+    lam: float
+    W: np.ndarray
+    P1: np.ndarray | None
+    P2: np.ndarray | None
+    Y: np.ndarray | None
+    normalisation: Normalisation
+    y_grid_mm: np.ndarray
+    aug: AugmentedPlant
+    verification: Verification | None
+    attempts: tuple[Attempt, ...]
+    timings_s: dict[str, float]
+    warnings: tuple[str, ...] = ()
+    advice: str = ""
+    region: RegionCheck | None = None
+    unstable_band_0V_mm: tuple = ()
+    unstable_band_vmax_mm: tuple = ()
+    reachable_mm: tuple[float, float] | None = None
+    state_names: tuple[str, ...] = ()
+    state_units: tuple[str, ...] = ()
+    min_lambda: float | None = None
+    infeasible_points_mm: tuple[float, ...] = field(default=())
+
+    @property
+    def designed(self) -> bool:
+        return self.status == DESIGNED
+
+
+def nominal_force_range(force: ForceSpec) -> tuple[float, float] | None:
+    """Force range implied by the force input, without reading any file (None for csv)."""
+    if force.kind == "sine":
+        return force.mean_N - force.amplitude_N, force.mean_N + force.amplitude_N
+    if force.kind == "am_square":
+        return min(force.low_N, force.high_N), max(force.low_N, force.high_N)
+    if force.kind in ("steps", "ramp"):
+        fs = [p[1] for p in force.points]
+        return float(min(fs)), float(max(fs))
+    return None
+
+
+def grids(spec) -> tuple[np.ndarray, np.ndarray]:
+    """Design grid and verification grid (dense_factor times denser) over the domain."""
+    d = spec.design
+    y = np.linspace(d.y_min_mm, d.y_max_mm, d.grid_points)
+    yd = np.linspace(d.y_min_mm, d.y_max_mm, d.grid_points * d.dense_factor)
+    return y, yd
+
+
+def model_from_spec(loaded: LoadedSpec) -> tuple[Plant, Profile, ShapingFilter]:
+    spec = loaded.spec
+    return plant_from_spec(spec.plant), profile_from_spec(spec.profile), shaping_from_spec(spec.shaping)
+
+
+def _solve_balanced(aug, norm0: Normalisation, lam, W, margin) -> tuple[LmiSolution, Normalisation, list[Attempt]]:
+    """Solve, rescale the solver coordinates by sqrt(diag P), solve again (exact substitution)."""
+    sol0 = solve_lmi(norm0.apply(aug), lam, W, margin)
+    attempts = list(sol0.attempts)
+    if sol0.outcome != SOLVED:
+        return sol0, norm0, attempts
+    d0 = np.ones(aug.n_a) if norm0.d is None else norm0.d
+    d = d0 * np.sqrt(np.concatenate([np.diag(sol0.P1), sol0.P2.ravel()]))
+    norm1 = norm0.balanced(d)
+    sol1 = solve_lmi(norm1.apply(aug), lam, W, margin)
+    attempts += sol1.attempts
+    if sol1.outcome == SOLVED:
+        return sol1, norm1, attempts
+    log.warning("balanced re-solve ended %s; keeping the first solution", sol1.outcome)
+    return sol0, norm0, attempts
+
+
+def _diagnose(aug, norm: Normalisation, lam, W, margin) -> tuple[float | None, list[float], str]:
+    """For an infeasible problem: the smallest achievable lambda and the grid points that are
+    infeasible on their own, turned into advice."""
+    npl = norm.apply(aug)
+    diag = solve_lmi(npl, lam, W, margin, lam_free=True)
+    min_lam = diag.gamma if diag.outcome == SOLVED else None
+    idx = np.unique(np.linspace(0, npl.N - 1, min(DIAGNOSIS_POINTS, npl.N)).round().astype(int))
+    bad = [float(npl.y_mm[k]) for k in idx if solve_lmi(npl.subset(k), lam, W, margin).outcome == INFEASIBLE]
+    parts = []
+    if min_lam is not None and min_lam > lam:
+        parts.append(f"the smallest lambda achievable on this domain is about {min_lam:.3g} "
+                     f"(design.lambda = {lam:.3g}): raise design.lambda, raise shaping.M_s or lower "
+                     f"shaping.omega_k_rad_per_s")
+    if bad:
+        parts.append("infeasible even alone at y = " + ", ".join(f"{y:.2f}" for y in bad)
+                     + " mm: narrow the domain (design.y_min_mm / y_max_mm) away from these points or relax "
+                       "shaping.M_s / shaping.omega_k_rad_per_s")
+    elif min_lam is not None and min_lam <= lam:
+        parts.append("every checked grid point is feasible alone but no common P1, P2 exists: narrow the "
+                     "domain or relax shaping.omega_k_rad_per_s / shaping.M_s")
+    if not parts:
+        parts.append("relax shaping.M_s, shaping.omega_k_rad_per_s, design.lambda or narrow the domain")
+    return min_lam, bad, "; ".join(parts)
+
+
+def design_from_spec(loaded: LoadedSpec) -> Design:
+    """Run the whole synthesis of Sec. III-D/E for ``loaded`` and verify the answer."""
+    t0 = time.perf_counter()
+    spec = loaded.spec
+    plant, profile, shaping = model_from_spec(loaded)
+    y, yd = grids(spec)
+    check_plant_on_domain(plant, yd)
+    lam, margin, v_max = spec.design.lambda_, spec.design.lmi_margin, spec.v_max_kV
+
+    warnings: list[str] = []
+    scan = (min(0.05, spec.design.y_min_mm), max(6.0, spec.design.y_max_mm))
+    f_range = (spec.design.f_min_N, spec.design.f_max_N)
+    if None in f_range:
+        nom = nominal_force_range(spec.force)
+        f_range = nom if nom is not None else None
+    region = None
+    reach = None
+    if f_range is not None:
+        region = profile_region_check(plant, profile, f_range, v_max, scan)
+        if not region.ok:
+            spans = ", ".join(f"{a:.4g}-{b:.4g} N" for a, b in region.offending_ranges())
+            warnings.append(f"the desired profile leaves the achievable region (between the 0 V and "
+                            f"{v_max:g} kV static curves) for forces {spans}")
+        reach = reachable_interval(plant, (min(f_range), max(f_range)), v_max, scan)
+        if reach is not None and (reach[0] < spec.design.y_min_mm or reach[1] > spec.design.y_max_mm):
+            warnings.append(f"static equilibria for forces {f_range[0]:.4g}-{f_range[1]:.4g} N and u in "
+                            f"[0, {v_max**2:g}] kV^2 span y = {reach[0]:.2f}-{reach[1]:.2f} mm, beyond the design "
+                            f"domain [{spec.design.y_min_mm:g}, {spec.design.y_max_mm:g}] mm")
+
+    aug = build_augmented(plant, profile, shaping, y)
+    aug_dense = build_augmented(plant, profile, shaping, yd)
+    W = weight_matrix(spec, aug.n_m)
+    norm0 = normalisation_for(aug, plant, profile, shaping, v_max)
+    t_build = time.perf_counter()
+    sol, norm, attempts = _solve_balanced(aug, norm0, lam, W, margin)
+    t_solve = time.perf_counter()
+
+    common = dict(lam=lam, W=W, normalisation=norm, y_grid_mm=y, aug=aug, attempts=tuple(attempts),
+                  warnings=tuple(warnings), region=region,
+                  unstable_band_0V_mm=tuple(unstable_band(plant, 0.0, scan)),
+                  unstable_band_vmax_mm=tuple(unstable_band(plant, v_max, scan)), reachable_mm=reach,
+                  state_names=aug.state_names[:aug.n_m], state_units=aug.state_units[:aug.n_m])
+    build_s = sum(a for a in [t_build - t0]) + 0.0
+    if sol.outcome != SOLVED:
+        if sol.outcome == INFEASIBLE:
+            min_lam, bad, advice = _diagnose(aug, norm0, lam, W, margin)
+        else:
+            min_lam, bad = None, []
+            tried = "; ".join(f"{a.solver} [{a.settings}] -> {a.status}" for a in attempts)
+            advice = (f"no solver reached an answer (tried: {tried}); try a coarser or finer grid "
+                      f"(design.grid_points), a narrower domain, or a larger design.lmi_margin")
+        total = time.perf_counter() - t0
+        timings = dict(build=build_s + sol.build_s, solve=sol.solve_s, verify=0.0, total=total)
+        return Design(status=sol.outcome, K=None, K_tilde=None, gamma=None, norm_KW=None, P1=None, P2=None,
+                      Y=None, verification=None, timings_s=timings, advice=advice, min_lambda=min_lam,
+                      infeasible_points_mm=tuple(bad), **common)
+
+    K_tilde = norm.gain_from_solver(sol.K_hat)
+    K = norm.gain_to_physical(K_tilde)
+    ver = verify_design(aug, aug_dense, norm, sol.P1, sol.P2, sol.Y, K, sol.gamma, lam, W)
+    t_ver = time.perf_counter()
+    status = DESIGNED if ver.passed else VERIFICATION_FAILED
+    advice = ""
+    if not ver.passed:
+        advice = ("verification failed (" + "; ".join(c.describe() for c in ver.failures())
+                  + "): increase design.grid_points so the LMI holds between grid points, or relax the spec")
+    timings = dict(build=(t_build - t0), solve=sum(a.solve_s for a in attempts), verify=t_ver - t_solve,
+                   total=t_ver - t0)
+    return Design(status=status, K=K, K_tilde=K_tilde, gamma=sol.gamma,
+                  norm_KW=float(np.linalg.norm(K_tilde @ W, 2)), P1=sol.P1, P2=sol.P2, Y=sol.Y,
+                  verification=ver, timings_s=timings, advice=advice, **common)
