@@ -119,7 +119,7 @@ class DesignSpec:
     lambda_: float = _f(1.0, lo=0, lo_open=True, doc="L2-gain bound lambda of (24) (YAML key 'lambda')")
     W: typing.Any = _f("identity", doc="'identity', a list (diagonal) or a list of lists (n_m x n_m)")
     y_min_mm: float = _f(0.5, lo=0, lo_open=True)
-    y_max_mm: float = _f(4.5, lo=0, lo_open=True)
+    y_max_mm: float = _f(5.0, lo=0, lo_open=True)
     grid_points: int = _f(50, lo=2, hi=5000)
     dense_factor: int = _f(10, lo=10, hi=100, doc="verification grid = dense_factor x grid_points")
     lmi_margin: float = _f(1e-6, lo=0, lo_open=True, hi=1e-2, doc="strictness margin, solver units")

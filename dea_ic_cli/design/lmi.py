@@ -122,11 +122,14 @@ def _build(npl: NormalisedPlant, lam: float, W: np.ndarray, lam_free: bool):
 
 LADDER = (
     ("CLARABEL", {}, "defaults"),
+    ("CLARABEL", dict(max_iter=400, static_regularization_constant=1e-7, equilibrate_max_iter=50),
+     "max_iter=400, static_reg=1e-7, equilibrate_max_iter=50"),
     ("CLARABEL", dict(max_iter=400, tol_gap_abs=1e-7, tol_gap_rel=1e-7, tol_feas=1e-7,
                       static_regularization_constant=1e-6, equilibrate_max_iter=50),
      "max_iter=400, tol=1e-7, static_reg=1e-6, equilibrate_max_iter=50"),
     ("SCS", dict(eps_abs=1e-7, eps_rel=1e-7, max_iters=20000), "eps=1e-7, max_iters=2e4"),
 )
+"""Solver ladder, tried in order until one gives an accepted answer."""
 
 GAMMA2_BACKOFF = 1.10
 """Phase 2 allows gamma^2 up to 1.10 x the phase-1 optimum (gamma within 4.9 %) in exchange for a
@@ -195,7 +198,15 @@ def solve_lmi(npl: NormalisedPlant, lam: float, W: np.ndarray, margin: float,
 
     attempts: list[Attempt] = []
 
-    def walk(prob, phase):
+    def strictly_feasible(th) -> bool:
+        """NumPy check of the candidate on the design grid: (24) < 0, (27) > 0, P1, P2 > 0."""
+        P1, P2, Y, g = unpack(th[:-1] if lam_free else th, m)
+        lam2 = th[-1] if lam_free else lam**2
+        return bool(np.linalg.eigvalsh(lmi24(npl, P1, P2, Y, lam2)).max() < 0
+                    and np.linalg.eigvalsh(lmi27(P1, Y, g, W, npl)).min() > 0
+                    and np.linalg.eigvalsh(P1).min() > 0 and P2[0, 0] > 0)
+
+    def walk(prob, phase, validate):
         candidate = None
         for solver, opts, label in LADDER:
             t1 = time.perf_counter()
@@ -209,19 +220,24 @@ def solve_lmi(npl: NormalisedPlant, lam: float, W: np.ndarray, margin: float,
             attempts.append(Attempt(solver, f"{phase}: {label}", status, time.perf_counter() - t1))
             log.info("LMI %s, %s (%s): %s in %.2fs", phase, solver, label, status, attempts[-1].solve_s)
             if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and theta.value is not None:
-                candidate = np.array(theta.value)
+                th = np.array(theta.value)
+                if validate and not strictly_feasible(th):
+                    attempts[-1] = Attempt(solver, f"{phase}: {label}", f"{status}, rejected: not strictly "
+                                           "feasible on the design grid", attempts[-1].solve_s)
+                    continue
+                candidate = th
                 if status == cp.OPTIMAL:
                     return candidate, status
             if status == cp.INFEASIBLE:
                 return None, status
         return candidate, "inaccurate" if candidate is not None else "unsolved"
 
-    th1, st1 = walk(phase1, "phase 1 (min gamma^2)")
+    th1, st1 = walk(phase1, "phase 1 (min gamma^2)", validate=False)
     if th1 is None:
         outcome = INFEASIBLE if st1 == cp.INFEASIBLE else UNSOLVED
         return LmiSolution(outcome, None, None, None, None, None, attempts, build_s)
     g_max.value = GAMMA2_BACKOFF * max(float(th1[i_obj]), margin)
-    th2, _ = walk(phase2, "phase 2 (centre)")
+    th2, _ = walk(phase2, "phase 2 (centre)", validate=True)
     th = th2 if th2 is not None else th1
     P1, P2, Y, g = unpack(th[:-1] if lam_free else th, m)
     if lam_free:

@@ -153,7 +153,10 @@ def _diagnose(aug, norm: Normalisation, lam, W, margin) -> tuple[float | None, l
         parts.append(f"the smallest lambda achievable on this domain is about {min_lam:.3g} "
                      f"(design.lambda = {lam:.3g}): raise design.lambda, raise shaping.M_s or lower "
                      f"shaping.omega_k_rad_per_s")
-    if bad:
+    if bad and len(bad) == idx.size:
+        parts.append(f"every checked grid point ({len(bad)}) is infeasible on its own, so no domain change helps: "
+                     "relax the performance (shaping.M_s up, shaping.omega_k_rad_per_s down, design.lambda up)")
+    elif bad:
         parts.append("infeasible even alone at y = " + ", ".join(f"{y:.2f}" for y in bad)
                      + " mm: narrow the domain (design.y_min_mm / y_max_mm) away from these points or relax "
                        "shaping.M_s / shaping.omega_k_rad_per_s")
@@ -207,7 +210,7 @@ def design_from_spec(loaded: LoadedSpec) -> Design:
                   unstable_band_0V_mm=tuple(unstable_band(plant, 0.0, scan)),
                   unstable_band_vmax_mm=tuple(unstable_band(plant, v_max, scan)), reachable_mm=reach,
                   state_names=aug.state_names[:aug.n_m], state_units=aug.state_units[:aug.n_m])
-    build_s = sum(a for a in [t_build - t0]) + 0.0
+    build_s = t_build - t0
     if sol.outcome != SOLVED:
         if sol.outcome == INFEASIBLE:
             min_lam, bad, advice = _diagnose(aug, norm0, lam, W, margin)
@@ -236,3 +239,19 @@ def design_from_spec(loaded: LoadedSpec) -> Design:
     return Design(status=status, K=K, K_tilde=K_tilde, gamma=sol.gamma,
                   norm_KW=float(np.linalg.norm(K_tilde @ W, 2)), P1=sol.P1, P2=sol.P2, Y=sol.Y,
                   verification=ver, timings_s=timings, advice=advice, **common)
+
+
+def reverify(loaded: LoadedSpec, normalisation: Normalisation, P1, P2, Y, K, gamma: float, lam: float,
+             W) -> Verification:
+    """Re-run every verification check of a stored certificate, without a solver.
+
+    The plant and the augmented matrices are rebuilt from the stored spec text on the design grid
+    and on the dense grid; the decision variables come from the stored design.
+    """
+    spec = loaded.spec
+    plant, profile, shaping = model_from_spec(loaded)
+    y, yd = grids(spec)
+    aug = build_augmented(plant, profile, shaping, y)
+    aug_dense = build_augmented(plant, profile, shaping, yd)
+    return verify_design(aug, aug_dense, normalisation, np.asarray(P1), np.asarray(P2), np.asarray(Y),
+                         np.asarray(K), float(gamma), float(lam), np.asarray(W))

@@ -29,7 +29,10 @@ SIGNALS: dict[str, tuple[str, str]] = {
     "i_dea": ("uA", "current into the DEA"),
     "Ce_hat": ("nF", "RLS estimate of Ce (34)"),
     "Re_hat": ("kOhm", "RLS estimate of Re (34)"),
-    "saturated": ("-", "1 where u was clamped to [0, v_max^2]"),
+    "saturated": ("-", "1 where u was clamped to [u_min, u_max] (held between control samples)"),
+    "v_in": ("kV", "commanded amplifier input: actuation + probe, clamped to [0, v_max]"),
+    "x_act": ("mm", "tip position of Linear Actuator 2 (rig mode; y in ideal mode)"),
+    "F_motor": ("N", "motor force of Linear Actuator 2 (rig mode; the reference in ideal mode)"),
 }
 
 

@@ -1,0 +1,206 @@
+"""Capacitive self-sensing, paper Sec. III-F: RC model (33), RLS on (34), Ce -> y.
+
+Pipeline per 20 kHz acquisition sample (the same functions run inside the simulation kernel
+and in :func:`estimate_capacitance`, which the tests call on synthetic signals):
+
+1. measured v (kV) and i (uA) pass through the same band-pass (``sensing.bandpass_*``), a
+   Butterworth of order 2 (one pole pair per edge) as second-order sections, started in its
+   steady state for the initial DC level so that the start-up transient satisfies (34) too;
+2. derivative and regressor by the trapezoidal pairing of two successive samples
+   ``z = (v_k - v_k-1)/T``, ``phi = [1e-6 (i_k - i_k-1)/T, (i_k + i_k-1)/2]``: the difference and the
+   mean refer to the same instant t_k - T/2, so no half-sample skew enters the estimate;
+3. RLS with exponential forgetting (:func:`~dea_ic_cli.sensing.rls.rls_update`) on (34) written as
+   dv/dt = Re di/dt + i/Ce, parameters ``theta = [Re (kOhm), 1/Ce (1/nF)]`` (the paper's (34)
+   misprints the first term as Re i). Units: kV, uA, s, so 1 nF = 1 uA s/kV and the factor
+   1e-6 turns kOhm into kV/uA;
+4. the trapezoidal pair is Tustin's map, which warps the frequency: for a sinusoid at the probe
+   frequency w_p, (v_k - v_k-1)/T over (i_k + i_k-1)/2 equals c_w / Ce with
+   c_w = tan(w_p T/2) / (w_p T/2) (1.008 at 1 kHz / 20 kHz); hence Ce_hat = c_w / theta[1];
+5. y_hat = Ce^-1(Ce_hat) from a tabulated inverse of the monotonic calibration curve Ce(y).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from scipy import signal
+
+from .rls import rls_update
+
+RE_SCALE_KV_PER_UA_PER_KOHM = 1e-6
+"""1 kOhm * 1 uA = 1e-6 kV: scales the di/dt regressor so that theta[0] is Re in kOhm."""
+
+
+@dataclass(frozen=True)
+class BandPass:
+    """Band-pass applied identically to v and i before differentiation.
+
+    Attributes
+    ----------
+    sos : (n_sections, 6)
+        Second-order sections (scipy convention b0 b1 b2 a0 a1 a2, a0 = 1).
+    zi_unit : (n_sections, 2)
+        Steady-state section states for a unit constant input (``scipy.signal.sosfilt_zi``).
+    """
+
+    sos: np.ndarray
+    zi_unit: np.ndarray
+
+
+def design_bandpass(low_hz: float, high_hz: float, rate_hz: float) -> BandPass:
+    """Butterworth band-pass of order 2 ([low_hz, high_hz] at -3 dB) for sampling rate ``rate_hz``."""
+    sos = signal.butter(1, [low_hz, high_hz], btype="bandpass", fs=rate_hz, output="sos")
+    return BandPass(sos=np.ascontiguousarray(sos, dtype=float), zi_unit=signal.sosfilt_zi(sos))
+
+
+def tustin_warp(probe_frequency_hz: float, rate_hz: float) -> float:
+    """c_w = tan(w T/2) / (w T/2): gain of the trapezoidal derivative pairing at the probe frequency."""
+    half = math.pi * probe_frequency_hz / rate_hz
+    return math.tan(half) / half
+
+
+@njit(cache=True)
+def sos_step(sos, zi, x):
+    """One sample through second-order sections (transposed direct form II); updates ``zi`` in place."""
+    for s in range(sos.shape[0]):
+        b0, b1, b2, a1, a2 = sos[s, 0], sos[s, 1], sos[s, 2], sos[s, 4], sos[s, 5]
+        yk = b0 * x + zi[s, 0]
+        zi[s, 0] = b1 * x - a1 * yk + zi[s, 1]
+        zi[s, 1] = b2 * x - a2 * yk
+        x = yk
+    return x
+
+
+@njit(cache=True)
+def interp_uniform(x0, dx, table, x):
+    """Linear interpolation in a table sampled at x0 + k dx; clamps outside the table."""
+    r = (x - x0) / dx
+    n = table.shape[0]
+    if not r > 0.0:  # also catches NaN
+        return table[0]
+    if r >= n - 1:
+        return table[n - 1]
+    k = int(r)
+    w = r - k
+    return table[k] * (1.0 - w) + table[k + 1] * w
+
+
+@njit(cache=True)
+def sensing_step(sos, zi_v, zi_i, prev, theta, P, v_meas_kV, i_meas_uA, T_s, forgetting):
+    """Band-pass, trapezoidal derivative pairing and RLS update for one acquisition sample.
+
+    Parameters
+    ----------
+    sos : (n_sections, 6)
+        Band-pass sections; ``zi_v``, ``zi_i`` are the filter states of v and i (updated in place).
+    prev : (2,)
+        Previous band-passed [v, i] (updated in place).
+    theta, P : (2,), (2, 2)
+        RLS state [Re (kOhm), 1/Ce (1/nF)] and covariance.
+    v_meas_kV, i_meas_uA : float
+        Measured voltage and current at this sample.
+    T_s : float
+        Acquisition period.
+
+    Returns
+    -------
+    theta, P : new RLS state.
+    """
+    vb = sos_step(sos, zi_v, v_meas_kV)
+    ib = sos_step(sos, zi_i, i_meas_uA)
+    z = (vb - prev[0]) / T_s  # dv/dt at t_k - T/2, (34)
+    phi = np.empty(2)
+    phi[0] = RE_SCALE_KV_PER_UA_PER_KOHM * (ib - prev[1]) / T_s  # Re di/dt, (34)
+    phi[1] = 0.5 * (ib + prev[1])  # i / Ce, (34)
+    prev[0] = vb
+    prev[1] = ib
+    return rls_update(theta, P, phi, z, forgetting)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Calibration curve Ce(y) and its tabulated inverse y(Ce) (Fig. 5 of the paper).
+
+    Attributes
+    ----------
+    Ce0_nF, dCe_nF : float
+        The inverse table is sampled at Ce0 + k dCe.
+    y_of_Ce_mm : (n,)
+        Displacement at each tabulated capacitance.
+    """
+
+    Ce0_nF: float
+    dCe_nF: float
+    y_of_Ce_mm: np.ndarray
+
+    def y_mm(self, Ce_nF):
+        """y = Ce^-1(Ce) by linear interpolation in the table (clamped to its ends)."""
+        Ce = np.asarray(Ce_nF, dtype=float)
+        grid = self.Ce0_nF + self.dCe_nF * np.arange(self.y_of_Ce_mm.size)
+        return np.interp(Ce, grid, self.y_of_Ce_mm)
+
+
+def calibration_inverse(y_mm: np.ndarray, Ce_nF: np.ndarray, n: int = 4096) -> Calibration:
+    """Tabulate the inverse of a monotonic increasing calibration curve on a uniform Ce grid.
+
+    Parameters
+    ----------
+    y_mm, Ce_nF : (m,)
+        The curve Ce(y) on increasing y; must be strictly increasing (the reference plant's
+        Ce = C_par + xi C0 lambda(y)^2 is, on y > 0).
+    n : int
+        Points of the inverse table.
+    """
+    y_mm = np.asarray(y_mm, dtype=float)
+    Ce_nF = np.asarray(Ce_nF, dtype=float)
+    if not np.all(np.diff(Ce_nF) > 0):
+        raise ValueError("calibration curve Ce(y) is not strictly increasing on the tabulated range; "
+                         "self-sensing needs a monotonic Ce(y)")
+    grid = np.linspace(Ce_nF[0], Ce_nF[-1], n)
+    return Calibration(Ce0_nF=float(grid[0]), dCe_nF=float(grid[1] - grid[0]), y_of_Ce_mm=np.interp(grid, Ce_nF, y_mm))
+
+
+@njit(cache=True)
+def _estimate_loop(v_kV, i_uA, sos, zi_v, zi_i, theta0, P0, T_s, forgetting):
+    n = v_kV.shape[0]
+    out = np.empty((n, 2))
+    prev = np.empty(2)
+    prev[0] = sos_step(sos, zi_v.copy(), v_kV[0])  # steady state: filtered output of the first sample
+    prev[1] = sos_step(sos, zi_i.copy(), i_uA[0])
+    theta = theta0.copy()
+    P = P0.copy()
+    for k in range(n):
+        theta, P = sensing_step(sos, zi_v, zi_i, prev, theta, P, v_kV[k], i_uA[k], T_s, forgetting)
+        out[k, 0] = theta[0]
+        out[k, 1] = theta[1]
+    return out
+
+
+def estimate_capacitance(v_kV: np.ndarray, i_uA: np.ndarray, rate_hz: float, bandpass: BandPass,
+                         probe_frequency_hz: float, forgetting: float, theta0: np.ndarray,
+                         P0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Run the self-sensing estimator (steps 1-4 of the module notes) over recorded v and i.
+
+    Parameters
+    ----------
+    v_kV, i_uA : (n,)
+        Sampled voltage and current at ``rate_hz``.
+    theta0, P0 : (2,), (2, 2)
+        Initial [Re (kOhm), 1/Ce (1/nF)] and covariance.
+
+    Returns
+    -------
+    Re_hat_kohm, Ce_hat_nF : (n,)
+    """
+    v = np.ascontiguousarray(v_kV, dtype=float)
+    i = np.ascontiguousarray(i_uA, dtype=float)
+    zi_v = bandpass.zi_unit * v[0]
+    zi_i = bandpass.zi_unit * i[0]
+    th = _estimate_loop(v, i, bandpass.sos, zi_v, zi_i, np.asarray(theta0, float), np.asarray(P0, float),
+                        1.0 / rate_hz, forgetting)
+    c_w = tustin_warp(probe_frequency_hz, rate_hz)
+    with np.errstate(divide="ignore"):
+        return th[:, 0], c_w / th[:, 1]

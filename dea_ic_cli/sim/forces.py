@@ -1,0 +1,97 @@
+"""Reference force f(t) applied by Linear Actuator 2 (compressive positive, N)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import SpecError
+from ..spec import ForceSpec
+
+
+def force_reference(force: ForceSpec, t_s: np.ndarray, base_dir: Path | None = None) -> np.ndarray:
+    """Reference force at times ``t_s``.
+
+    Parameters
+    ----------
+    force : ForceSpec
+        ``kind`` selects the waveform:
+
+        - ``sine``: mean_N + amplitude_N sin(2 pi frequency_hz t + phase_deg);
+        - ``am_square``: a square carrier of period carrier_period_s, at low_N for the first half of
+          each period and at a pulse level for the second half; the pulse level is
+          low_N + (high_N - low_N) e(t_p) with the raised-cosine envelope
+          e(t) = (1 - cos(2 pi t / envelope_period_s)) / 2 sampled at the pulse start t_p and held
+          (it reaches high_N where e = 1, at t = envelope_period_s / 2 + k envelope_period_s);
+        - ``steps``: the values of ``points`` held from each time on (the first value before it);
+        - ``ramp``: linear interpolation between ``points``, held constant outside them;
+        - ``csv``: a file with a header row and columns time_s, force_N (strictly increasing times),
+          linearly interpolated and held outside its time range.
+    t_s : (n,)
+        Sample times, s.
+    base_dir : Path, optional
+        Directory that a relative ``force.path`` is resolved against (the spec's folder).
+
+    Returns
+    -------
+    (n,) array of forces in N.
+    """
+    t = np.asarray(t_s, dtype=float)
+    if force.kind == "sine":
+        return force.mean_N + force.amplitude_N * np.sin(2.0 * math.pi * force.frequency_hz * t
+                                                          + math.radians(force.phase_deg))
+    if force.kind == "am_square":
+        Tc = force.carrier_period_s
+        n_period = np.floor(t / Tc)
+        pulse_on = (t - n_period * Tc) >= 0.5 * Tc
+        t_pulse = n_period * Tc + 0.5 * Tc
+        env = 0.5 * (1.0 - np.cos(2.0 * math.pi * t_pulse / force.envelope_period_s))
+        return np.where(pulse_on, force.low_N + (force.high_N - force.low_N) * env, force.low_N)
+    if force.kind in ("steps", "ramp"):
+        pts = np.array(force.points, dtype=float).reshape(-1, 2)
+        if force.kind == "ramp":
+            return np.interp(t, pts[:, 0], pts[:, 1])
+        idx = np.searchsorted(pts[:, 0], t, side="right") - 1
+        return pts[np.clip(idx, 0, None), 1]
+    if force.kind == "csv":
+        tt, ff = _read_csv(force.path, base_dir)
+        return np.interp(t, tt, ff)
+    raise SpecError(f"force.kind: {force.kind!r} is not one of sine, am_square, steps, ramp, csv")
+
+
+def _read_csv(path_text: str, base_dir: Path | None) -> tuple[np.ndarray, np.ndarray]:
+    path = Path(path_text)
+    if not path.is_absolute() and base_dir is not None:
+        path = Path(base_dir) / path
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise SpecError(f"force.path: {path_text!r}: no such file ({path})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SpecError(f"force.path: {path_text!r}: cannot read the file ({exc})") from None
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    if not lines:
+        raise SpecError(f"force.path: {path_text!r} is empty; expected a header 'time_s,force_N' and rows")
+    header = [h.strip() for h in lines[0].split(",")]
+    if "time_s" not in header or "force_N" not in header:
+        raise SpecError(f"force.path: {path_text!r}: header {lines[0]!r} must name the columns time_s and force_N")
+    it, jf = header.index("time_s"), header.index("force_N")
+    rows = []
+    for n, ln in enumerate(lines[1:], start=2):
+        cells = [c.strip() for c in ln.split(",")]
+        try:
+            t, f = float(cells[it]), float(cells[jf])
+        except (ValueError, IndexError):
+            raise SpecError(f"force.path: {path_text!r} line {n}: {ln!r} is not two numbers time_s, force_N") from None
+        if not (math.isfinite(t) and math.isfinite(f)):
+            raise SpecError(f"force.path: {path_text!r} line {n}: {ln!r} is not finite")
+        rows.append((t, f))
+    if len(rows) < 1:
+        raise SpecError(f"force.path: {path_text!r} has a header but no data rows")
+    arr = np.array(rows)
+    if np.any(np.diff(arr[:, 0]) <= 0):
+        k = int(np.argmax(np.diff(arr[:, 0]) <= 0)) + 3
+        raise SpecError(f"force.path: {path_text!r} line {k}: time_s must be strictly increasing")
+    return arr[:, 0], arr[:, 1]

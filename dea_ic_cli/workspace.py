@@ -1,0 +1,117 @@
+"""Where an experiment's results live, which experiment is current, and whether a chain of
+results is stale.  Paths and hashes only; no file formats beyond a small JSON pointer.
+
+Layout: ``<out>/<spec-name>/design.h5``, ``simulation.h5``, ``traces.h5``, ``figures/*.png``;
+the current experiment is recorded in ``<out>/.current`` (JSON: spec path and results folder).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import UsageError
+from .spec import LoadedSpec, load_spec
+
+DEFAULT_OUT = Path("results")
+CURRENT_FILE = ".current"
+DESIGN_FILE, SIMULATION_FILE, TRACES_FILE, FIGURES_DIR = "design.h5", "simulation.h5", "traces.h5", "figures"
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One experiment: its spec file (may be None if only results exist) and results folder."""
+
+    spec_path: Path | None
+    results_dir: Path
+
+    @property
+    def name(self) -> str:
+        return self.results_dir.name
+
+    @property
+    def design_path(self) -> Path:
+        return self.results_dir / DESIGN_FILE
+
+    @property
+    def simulation_path(self) -> Path:
+        return self.results_dir / SIMULATION_FILE
+
+    @property
+    def traces_path(self) -> Path:
+        return self.results_dir / TRACES_FILE
+
+    @property
+    def figures_dir(self) -> Path:
+        return self.results_dir / FIGURES_DIR
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to a temporary name beside ``path``, then rename it into place."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def experiment_for_spec(loaded: LoadedSpec, out: Path) -> Experiment:
+    return Experiment(loaded.path.resolve() if loaded.path else None, out / loaded.spec.name)
+
+
+def set_current(exp: Experiment, out: Path) -> None:
+    data = {"spec_path": str(exp.spec_path) if exp.spec_path else None, "results_dir": str(exp.results_dir.resolve())}
+    atomic_write_text(out / CURRENT_FILE, json.dumps(data, indent=1) + "\n")
+
+
+def current(out: Path) -> Experiment:
+    """The current experiment, or a UsageError telling to run ``dea-ic design SPEC`` first."""
+    f = out / CURRENT_FILE
+    if not f.exists():
+        raise UsageError(f"no current experiment under {out}/: run 'dea-ic design SPEC' first "
+                         f"(or name a spec or results folder)")
+    try:
+        data = json.loads(f.read_text(encoding="utf-8"))
+        spec = Path(data["spec_path"]) if data.get("spec_path") else None
+        return Experiment(spec, Path(data["results_dir"]))
+    except (ValueError, KeyError, TypeError):
+        raise UsageError(f"{f}: unreadable current-experiment record; run 'dea-ic design SPEC' again") from None
+
+
+def resolve_target(target: str | None, out: Path) -> Experiment:
+    """A spec path, a results folder, or (None) the current experiment."""
+    if target is None:
+        return current(out)
+    p = Path(target)
+    if p.is_dir():
+        spec = _spec_of_results(p)
+        return Experiment(spec, p)
+    if p.suffix in (".yaml", ".yml") or p.is_file():
+        loaded = load_spec(p)
+        return experiment_for_spec(loaded, out)
+    raise UsageError(f"{target}: neither a spec file nor a results folder")
+
+
+def _spec_of_results(results_dir: Path) -> Path | None:
+    """The spec path a results folder was made from, if the current record or a sibling says so."""
+    for cand in (results_dir.parent / CURRENT_FILE,):
+        if cand.exists():
+            try:
+                data = json.loads(cand.read_text(encoding="utf-8"))
+                if Path(data.get("results_dir", "")).resolve() == results_dir.resolve() and data.get("spec_path"):
+                    return Path(data["spec_path"])
+            except ValueError:
+                pass
+    return None
+
+
+def all_experiments(out: Path) -> list[Experiment]:
+    """Every results folder under ``out`` that holds a design."""
+    if not out.is_dir():
+        return []
+    return [Experiment(_spec_of_results(d), d) for d in sorted(out.iterdir()) if (d / DESIGN_FILE).exists()]

@@ -1,0 +1,121 @@
+"""Synthesis (24), (27), (32) and its solver-independent verification."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dea_ic_cli.design import lmi
+from dea_ic_cli.design.conditions import lmi24, lmi27, normalisation_for
+from dea_ic_cli.design.synthesis import design_from_spec, grids, model_from_spec, reverify
+from dea_ic_cli.design.verify import hinf_norm, verify_design
+from dea_ic_cli.model.augmented import build_augmented
+from dea_ic_cli.spec import parse_spec
+
+HINF_TOL = 1e-5
+"""hinf_norm bisects to 1e-6 relative; 1e-5 leaves room for the oracle's own rounding."""
+
+FAST = "design: {grid_points: 12}\n"
+
+
+def test_hinf_norm_closed_form_second_order():
+    # |G| peak of wn^2/(s^2 + 2 z wn s + wn^2) is 1/(2 z sqrt(1 - z^2))
+    for z in (0.05, 0.2, 0.5):
+        wn = 40.0
+        A = np.array([[0, 1], [-wn**2, -2 * z * wn]])
+        B = np.array([[0.0], [wn**2]])
+        C = np.array([[1.0, 0.0]])
+        assert hinf_norm(A, B, C, np.zeros((1, 1))) == pytest.approx(1 / (2 * z * np.sqrt(1 - z * z)), rel=HINF_TOL)
+    # well-damped: the peak is the DC gain or the feedthrough
+    A = np.array([[-1.0]])
+    assert hinf_norm(A, np.array([[1.0]]), np.array([[2.0]]), np.array([[0.5]])) == pytest.approx(2.5, rel=HINF_TOL)
+    assert hinf_norm(np.array([[1.0]]), np.eye(1), np.eye(1), np.zeros((1, 1))) == np.inf
+
+
+def test_hinf_norm_matches_a_frequency_sweep(plant):
+    d = design_from_spec(parse_spec(FAST))
+    aug = d.aug
+    A, B, C, D = aug.closed_loop(d.K)
+    j = 5
+    w = np.logspace(-2, 4, 20001)
+    n = A.shape[1]
+    G = np.array([C[j] @ np.linalg.solve(1j * x * np.eye(n) - A[j], B[j]) + D[j] for x in w])
+    h = hinf_norm(A[j], B[j][:, None], C[j][None, :], np.array([[D[j]]]))
+    assert h >= np.abs(G).max() * (1 - HINF_TOL)
+    assert h == pytest.approx(np.abs(G).max(), rel=1e-3)  # sweep resolution 6 decades / 2e4 points
+
+
+def test_affine_basis_reproduces_the_lmi(plant, rng):
+    loaded = parse_spec(FAST)
+    pl, prof, sh = model_from_spec(loaded)
+    y, _ = grids(loaded.spec)
+    aug = build_augmented(pl, prof, sh, y)
+    npl = normalisation_for(aug, pl, prof, sh, 2.5).apply(aug)
+    G24, h24, G27, h27, n_theta = lmi._build(npl, 1.0, np.eye(aug.n_m), lam_free=False)
+    th = rng.normal(size=n_theta)
+    P1, P2, Y, g = lmi.unpack(th, aug.n_m)
+    assert np.allclose(G24 @ th + h24, lmi24(npl, P1, P2, Y, 1.0))
+    assert np.allclose(G27 @ th + h27, lmi27(P1, Y, g, np.eye(aug.n_m), npl))
+    assert np.allclose(P1, P1.T)
+
+
+SPECS = {
+    "linear soft": "profile: {k_star_N_per_mm: 0.013}",
+    "linear stiff": "profile: {k_star_N_per_mm: 0.2}",
+    "softening": "profile: {kind: softening, k_star_N_per_mm: 0.1, alpha_per_mm: 0.5}",
+    "stiffening": "profile: {kind: stiffening, k_star_N_per_mm: 0.1, alpha_per_mm: 0.5}",
+    "msd": "profile: {kind: msd, k_star_N_per_mm: 0.1, tau_s: 2, delta: 0.7}\nshaping: {omega_k_rad_per_s: 1.5}",
+}
+
+
+@pytest.mark.parametrize("name", SPECS)
+def test_every_reported_design_verifies(name):
+    d = design_from_spec(parse_spec(FAST + SPECS[name]))
+    assert d.status == "designed", d.advice
+    v = d.verification
+    assert v.passed and all(c.passed for c in v.checks)
+    # the properties the status stands for, recomputed here from the returned gain
+    A, B, C, D = build_augmented(*model_from_spec(parse_spec(FAST + SPECS[name])), v.y_dense_mm).closed_loop(d.K)
+    assert np.linalg.eigvals(A).real.max() < 0
+    assert v.hinf_dense.max() <= d.lam
+    assert d.norm_KW < d.gamma
+    assert v.y_dense_mm.size >= 10 * d.y_grid_mm.size
+
+
+def test_k_equals_y_p1_inverse_in_physical_units():
+    d = design_from_spec(parse_spec(FAST))
+    norm = d.normalisation
+    K_hat = np.linalg.solve(d.P1, d.Y)  # (32), solver coordinates
+    assert np.allclose(norm.gain_to_physical(norm.gain_from_solver(K_hat)), d.K)
+    assert np.allclose(norm.gain_to_normalised(d.K), d.K_tilde)
+
+
+def test_verification_rejects_a_tampered_certificate():
+    loaded = parse_spec(FAST)
+    d = design_from_spec(loaded)
+    ok = reverify(loaded, d.normalisation, d.P1, d.P2, d.Y, d.K, d.gamma, d.lam, d.W)
+    assert ok.passed
+    bad = reverify(loaded, d.normalisation, d.P1, d.P2, -d.Y, -d.K, d.gamma, d.lam, d.W)
+    assert not bad.passed
+    names = {c.name.split(",")[0] for c in bad.failures()}
+    assert "LMI (24) max eigenvalue" in names and "closed-loop spectral abscissa" in names
+    tight = reverify(loaded, d.normalisation, d.P1, d.P2, d.Y, d.K, 0.5 * d.norm_KW, d.lam, d.W)
+    assert any(c.name.startswith("||K~ W||") for c in tight.failures())
+
+
+def test_infeasible_is_a_result_with_advice():
+    # |D_f,a| = 1/M_s = 1.25 > lambda = 1: (24) cannot hold at any y
+    d = design_from_spec(parse_spec(FAST + "shaping: {M_s: 0.8}"))
+    assert d.status == "infeasible" and d.K is None
+    assert d.min_lambda is not None and d.min_lambda >= 1 / 0.8 * (1 - 1e-3)
+    assert "shaping.M_s" in d.advice
+
+
+def test_profile_outside_the_achievable_region_warns():
+    d = design_from_spec(parse_spec(FAST + "profile: {k_star_N_per_mm: 0.013}\n"
+                                    "force: {kind: sine, mean_N: 0.03, amplitude_N: 0.02}"))
+    assert any("leaves the achievable region" in w for w in d.warnings)
+    # 0.013 N/mm: the window of reference-plant.md ends at 0.0279 N
+    assert d.region is not None and not d.region.ok
+    a, b = d.region.offending_ranges()[-1]
+    assert a == pytest.approx(0.0279, abs=5e-4) and b == pytest.approx(0.05)
