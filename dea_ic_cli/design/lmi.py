@@ -25,12 +25,18 @@ SOLVED, INFEASIBLE, UNSOLVED = "solved", "infeasible", "numerically_unsolved"
 
 @dataclass(frozen=True)
 class Attempt:
-    """One solver call: name, settings, cvxpy status and seconds spent."""
+    """One solver call: name, settings, cvxpy status and seconds spent.
+
+    ``solve_s`` is the wall time of ``Problem.solve``; of it, ``compile_s`` is cvxpy's
+    canonicalisation and ``solver_s`` the time the solver itself reports.
+    """
 
     solver: str
     settings: str
     status: str
     solve_s: float
+    compile_s: float = float("nan")
+    solver_s: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -139,7 +145,7 @@ stop ('AlmostSolved')."""
 
 
 def solve_lmi(npl: NormalisedPlant, lam: float, W: np.ndarray, margin: float,
-              lam_free: bool = False) -> LmiSolution:
+              lam_free: bool = False, centre: bool = True) -> LmiSolution:
     """Minimise gamma^2 subject to (24) at every grid point, (27), P1 > 0, P2 > 0.
 
     Parameters
@@ -155,6 +161,8 @@ def solve_lmi(npl: NormalisedPlant, lam: float, W: np.ndarray, margin: float,
     lam_free : bool
         Diagnostic mode: lambda^2 becomes a variable and is minimised instead of gamma^2; the
         returned ``gamma`` is then the smallest achievable lambda.
+    centre : bool
+        Run phase 2; without it the phase-1 optimum is returned (used to balance coordinates).
 
     Notes
     -----
@@ -217,13 +225,17 @@ def solve_lmi(npl: NormalisedPlant, lam: float, W: np.ndarray, margin: float,
                 status = prob.status
             except cp.error.SolverError as exc:
                 status = f"solver_error: {str(exc).splitlines()[0][:120]}"
-            attempts.append(Attempt(solver, f"{phase}: {label}", status, time.perf_counter() - t1))
+            stats = getattr(prob, "solver_stats", None)
+            attempts.append(Attempt(solver, f"{phase}: {label}", status, time.perf_counter() - t1,
+                                    float(getattr(prob, "compilation_time", None) or float("nan")),
+                                    float(getattr(stats, "solve_time", None) or float("nan"))))
             log.info("LMI %s, %s (%s): %s in %.2fs", phase, solver, label, status, attempts[-1].solve_s)
             if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and theta.value is not None:
                 th = np.array(theta.value)
                 if validate and not strictly_feasible(th):
-                    attempts[-1] = Attempt(solver, f"{phase}: {label}", f"{status}, rejected: not strictly "
-                                           "feasible on the design grid", attempts[-1].solve_s)
+                    a = attempts[-1]
+                    attempts[-1] = Attempt(solver, a.settings, f"{status}, rejected: not strictly feasible on "
+                                           "the design grid", a.solve_s, a.compile_s, a.solver_s)
                     continue
                 candidate = th
                 if status == cp.OPTIMAL:
@@ -236,9 +248,11 @@ def solve_lmi(npl: NormalisedPlant, lam: float, W: np.ndarray, margin: float,
     if th1 is None:
         outcome = INFEASIBLE if st1 == cp.INFEASIBLE else UNSOLVED
         return LmiSolution(outcome, None, None, None, None, None, attempts, build_s)
-    g_max.value = GAMMA2_BACKOFF * max(float(th1[i_obj]), margin)
-    th2, _ = walk(phase2, "phase 2 (centre)", validate=True)
-    th = th2 if th2 is not None else th1
+    th = th1
+    if centre:
+        g_max.value = GAMMA2_BACKOFF * max(float(th1[i_obj]), margin)
+        th2, _ = walk(phase2, "phase 2 (centre)", validate=True)
+        th = th2 if th2 is not None else th1
     P1, P2, Y, g = unpack(th[:-1] if lam_free else th, m)
     if lam_free:
         g = float(th[-1])

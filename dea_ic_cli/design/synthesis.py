@@ -56,7 +56,10 @@ class Design:
     y_grid_mm : (N,) design grid;  aug : AugmentedPlant on it
     verification : Verification or None
     attempts : tuple of Attempt (both solves of the balancing pass)
-    timings_s : dict with 'build', 'solve', 'verify', 'total'
+    timings_s : dict
+        'build' (grids, NumPy bases, cvxpy problem objects), 'compile' (cvxpy canonicalisation),
+        'solver' (time reported by the solvers), 'solve' (wall time of all solve calls, includes
+        'compile'), 'verify', 'total'.
     warnings : tuple of str
     advice : str
         What to change when not designed.
@@ -123,21 +126,27 @@ def model_from_spec(loaded: LoadedSpec) -> tuple[Plant, Profile, ShapingFilter]:
     return plant_from_spec(spec.plant), profile_from_spec(spec.profile), shaping_from_spec(spec.shaping)
 
 
-def _solve_balanced(aug, norm0: Normalisation, lam, W, margin) -> tuple[LmiSolution, Normalisation, list[Attempt]]:
-    """Solve, rescale the solver coordinates by sqrt(diag P), solve again (exact substitution)."""
-    sol0 = solve_lmi(norm0.apply(aug), lam, W, margin)
+def _solve_balanced(aug, norm0: Normalisation, lam, W, margin):
+    """Solve, rescale the solver coordinates by sqrt(diag P), solve again (exact substitution).
+
+    Returns (solution, normalisation it lives in, all attempts, problem-construction seconds).
+    """
+    sol0 = solve_lmi(norm0.apply(aug), lam, W, margin, centre=False)
     attempts = list(sol0.attempts)
+    builds = [sol0.build_s]
     if sol0.outcome != SOLVED:
-        return sol0, norm0, attempts
+        return sol0, norm0, attempts, builds
     d0 = np.ones(aug.n_a) if norm0.d is None else norm0.d
     d = d0 * np.sqrt(np.concatenate([np.diag(sol0.P1), sol0.P2.ravel()]))
     norm1 = norm0.balanced(d)
     sol1 = solve_lmi(norm1.apply(aug), lam, W, margin)
     attempts += sol1.attempts
+    builds.append(sol1.build_s)
     if sol1.outcome == SOLVED:
-        return sol1, norm1, attempts
-    log.warning("balanced re-solve ended %s; keeping the first solution", sol1.outcome)
-    return sol0, norm0, attempts
+        return sol1, norm1, attempts, builds
+    log.warning("balanced re-solve ended %s; centring the first solution", sol1.outcome)
+    sol0 = solve_lmi(norm0.apply(aug), lam, W, margin)
+    return sol0, norm0, attempts + list(sol0.attempts), builds + [sol0.build_s]
 
 
 def _diagnose(aug, norm: Normalisation, lam, W, margin) -> tuple[float | None, list[float], str]:
@@ -202,7 +211,7 @@ def design_from_spec(loaded: LoadedSpec) -> Design:
     W = weight_matrix(spec, aug.n_m)
     norm0 = normalisation_for(aug, plant, profile, shaping, v_max)
     t_build = time.perf_counter()
-    sol, norm, attempts = _solve_balanced(aug, norm0, lam, W, margin)
+    sol, norm, attempts, builds = _solve_balanced(aug, norm0, lam, W, margin)
     t_solve = time.perf_counter()
 
     common = dict(lam=lam, W=W, normalisation=norm, y_grid_mm=y, aug=aug, attempts=tuple(attempts),
@@ -210,7 +219,12 @@ def design_from_spec(loaded: LoadedSpec) -> Design:
                   unstable_band_0V_mm=tuple(unstable_band(plant, 0.0, scan)),
                   unstable_band_vmax_mm=tuple(unstable_band(plant, v_max, scan)), reachable_mm=reach,
                   state_names=aug.state_names[:aug.n_m], state_units=aug.state_units[:aug.n_m])
-    build_s = t_build - t0
+    setup_s = t_build - t0 + sum(builds)
+
+    def timings(verify_s: float) -> dict[str, float]:
+        return dict(build=setup_s, compile=float(np.nansum([a.compile_s for a in attempts])),
+                    solver=float(np.nansum([a.solver_s for a in attempts])), solve=float(sum(a.solve_s for a in attempts)),
+                    verify=verify_s, total=time.perf_counter() - t0)
     if sol.outcome != SOLVED:
         if sol.outcome == INFEASIBLE:
             min_lam, bad, advice = _diagnose(aug, norm0, lam, W, margin)
@@ -219,10 +233,8 @@ def design_from_spec(loaded: LoadedSpec) -> Design:
             tried = "; ".join(f"{a.solver} [{a.settings}] -> {a.status}" for a in attempts)
             advice = (f"no solver reached an answer (tried: {tried}); try a coarser or finer grid "
                       f"(design.grid_points), a narrower domain, or a larger design.lmi_margin")
-        total = time.perf_counter() - t0
-        timings = dict(build=build_s + sol.build_s, solve=sol.solve_s, verify=0.0, total=total)
         return Design(status=sol.outcome, K=None, K_tilde=None, gamma=None, norm_KW=None, P1=None, P2=None,
-                      Y=None, verification=None, timings_s=timings, advice=advice, min_lambda=min_lam,
+                      Y=None, verification=None, timings_s=timings(0.0), advice=advice, min_lambda=min_lam,
                       infeasible_points_mm=tuple(bad), **common)
 
     K_tilde = norm.gain_from_solver(sol.K_hat)
@@ -234,11 +246,9 @@ def design_from_spec(loaded: LoadedSpec) -> Design:
     if not ver.passed:
         advice = ("verification failed (" + "; ".join(c.describe() for c in ver.failures())
                   + "): increase design.grid_points so the LMI holds between grid points, or relax the spec")
-    timings = dict(build=(t_build - t0), solve=sum(a.solve_s for a in attempts), verify=t_ver - t_solve,
-                   total=t_ver - t0)
     return Design(status=status, K=K, K_tilde=K_tilde, gamma=sol.gamma,
                   norm_KW=float(np.linalg.norm(K_tilde @ W, 2)), P1=sol.P1, P2=sol.P2, Y=sol.Y,
-                  verification=ver, timings_s=timings, advice=advice, **common)
+                  verification=ver, timings_s=timings(t_ver - t_solve), advice=advice, **common)
 
 
 def reverify(loaded: LoadedSpec, normalisation: Normalisation, P1, P2, Y, K, gamma: float, lam: float,

@@ -296,7 +296,7 @@ class StoredRun:
     time_s : (n,)
     signals : dict name -> (n,)
     units, descriptions : dict name -> str
-        From the datasets' ``units`` / ``description`` attributes.
+        From the datasets' ``units`` / ``description`` attributes (``units`` also has 'time_s').
     status, message : str
     rates_hz : dict
     decimate : int
@@ -905,6 +905,7 @@ def _read_run(r: _Reader, group: str) -> StoredRun:
         metrics = {k: (bool(v) if isinstance(v, (bool, np.bool_)) else v.item() if isinstance(v, np.generic) else v)
                    for k, v in g["metrics"].attrs.items() if k != "note"}
         settling = r.array(f"{group}/metrics/settling_times_s")
+    units["time_s"] = _text(g["time_s"].attrs.get("units", "s")) if "time_s" in g else "s"
     rates = {k[len("rate_"):-len("_hz")]: float(v) for k, v in a.items() if k.startswith("rate_") and k.endswith("_hz")}
     return StoredRun(mode=_text(a.get("mode", group.rsplit("/", 1)[-1])), time_s=r.array(f"{group}/time_s"),
                      signals=signals, units=units, descriptions=descs, status=_text(a.get("status", "")),

@@ -1,0 +1,426 @@
+"""PNG figures from stored results.  The only module that imports matplotlib.
+
+Every figure is drawn from a :class:`~dea_ic_cli.io.hdf5.StoredDesign` or
+:class:`~dea_ic_cli.io.hdf5.StoredSimulation`: nothing here designs, verifies or simulates, and
+axis units come from the stored ``units`` attributes.  Layouts follow the paper: the static
+characteristics of Fig. 2(d) and the achievable region of Fig. 3, the capacitance of Fig. 5,
+and the four-panel runs of Figs. 8-10 (simulation red, experiment blue; here the ideal run is
+red and the emulated rig run blue).  PNGs are written atomically (temporary file + rename).
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
+import numpy as np  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+
+from .hdf5 import StoredDesign, StoredRun, StoredSimulation, atomic_output  # noqa: E402
+
+log = logging.getLogger(__name__)
+
+DPI = 130
+MAX_LINE_POINTS = 6000
+"""Time traces are reduced to at most this many (min, max) pairs per line before plotting; the
+envelope keeps peaks and noise bands (plain striding would alias the 1 kHz probe)."""
+
+MODE_STYLE = {"ideal": dict(color="tab:red", label="ideal (simulation)"),
+              "rig": dict(color="tab:blue", label="rig (emulated experiment)")}
+OTHER_COLORS = ("tab:green", "tab:purple", "tab:brown")
+WARMUP_COLOR = "0.92"
+REGION_COLOR = "0.85"
+
+
+# ---------------------------------------------------------------------------------------------
+# Small helpers
+# ---------------------------------------------------------------------------------------------
+def _label(text: str, unit: str | None) -> str:
+    return f"{text} [{unit}]" if unit else text
+
+
+def _save(fig, path: Path) -> Path:
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=DPI)
+    plt.close(fig)
+    log.info("wrote %s", path)
+    return path
+
+
+def _mode_style(mode: str, k: int) -> dict:
+    return dict(MODE_STYLE.get(mode, dict(color=OTHER_COLORS[k % len(OTHER_COLORS)], label=mode)))
+
+
+def _run_label(mode: str, run: StoredRun, k: int) -> str:
+    lab = _mode_style(mode, k)["label"]
+    return lab if run.status in ("completed", "") else f"{lab}, {run.status}"
+
+
+def _envelope(t: np.ndarray, x: np.ndarray, n_max: int = MAX_LINE_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """(t, x) reduced to interleaved per-bucket minima and maxima when longer than 2 n_max."""
+    if t.size <= 2 * n_max:
+        return t, x
+    n = t.size // n_max
+    m = n * n_max
+    xb, tb = x[:m].reshape(n_max, n), t[:m].reshape(n_max, n)
+    tt = np.repeat(tb[:, [0, -1]].mean(axis=1), 2)
+    xx = np.stack([np.nanmin(xb, axis=1), np.nanmax(xb, axis=1)], axis=1).ravel()
+    return np.concatenate([tt, t[m:]]), np.concatenate([xx, x[m:]])
+
+
+def _stride(n: int, n_max: int = 4 * MAX_LINE_POINTS) -> slice:
+    return slice(None, None, max(1, n // n_max))
+
+
+def _plot_t(ax, run: StoredRun, name: str, **kw):
+    t, x = _envelope(run.time_s, np.asarray(run.signals[name], dtype=float))
+    return ax.plot(t, x, **kw)
+
+
+def _shade_warmup(ax, sim: StoredSimulation) -> None:
+    w = max((float(r.metrics.get("warmup_s", 0.0)) for r in sim.runs.values()), default=0.0)
+    if w > 0:
+        ax.axvspan(0.0, w, color=WARMUP_COLOR, zorder=0, lw=0)
+
+
+def _domain_lines(ax, d: StoredDesign, label: bool = True) -> None:
+    lo, hi = d.y_domain_mm
+    for k, y in enumerate((lo, hi)):
+        ax.axvline(y, color="0.4", ls=":", lw=1.0, label="design domain" if label and k == 0 else None)
+
+
+def _limits(values, pad: float = 0.08, floor: float = 0.0) -> tuple[float, float]:
+    v = np.concatenate([np.ravel(np.asarray(a, dtype=float)) for a in values])
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return -1.0, 1.0
+    lo, hi = float(v.min()), float(v.max())
+    span = max(hi - lo, floor, 1e-12)
+    return lo - pad * span, hi + pad * span
+
+
+def _static_region(ax, d: StoredDesign, y_range: tuple[float, float] | None = None) -> None:
+    """Achievable region between the 0 V and v_max static curves (Fig. 3) and the desired profile."""
+    y = d.y_plant_mm
+    sel = slice(None) if y_range is None else (y >= y_range[0]) & (y <= y_range[1])
+    ax.fill_between(y[sel], d.f_eq_0V_N[sel], d.f_eq_vmax_N[sel], color=REGION_COLOR, lw=0,
+                    label=f"achievable (0 to {d.v_max_kV:g} kV)")
+    ax.plot(y[sel], d.f_eq_0V_N[sel], color="0.45", lw=1.0, ls="-.", label="DEA at 0 kV")
+    ax.plot(y[sel], d.f_eq_vmax_N[sel], color="0.2", lw=1.0, ls="-.", label=f"DEA at {d.v_max_kV:g} kV")
+    ax.plot(y[sel], d.profile_f_N[sel], color="k", lw=1.6, ls="--", label=f"desired ({d.profile_kind})")
+
+
+# ---------------------------------------------------------------------------------------------
+# Design figures
+# ---------------------------------------------------------------------------------------------
+def design_figures(stored_design: StoredDesign, out_dir: str | Path) -> list[Path]:
+    """Write the design figures of one stored design; return their paths.
+
+    Parameters
+    ----------
+    stored_design : StoredDesign
+        From :func:`~dea_ic_cli.io.hdf5.read_design`.
+    out_dir : directory (created)
+
+    Returns
+    -------
+    [statics.png, capacitance.png] and verification.png when the design was verified.
+    """
+    out = Path(out_dir)
+    paths = [_statics_figure(stored_design, out / "statics.png"),
+             _capacitance_figure(stored_design, out / "capacitance.png")]
+    if stored_design.y_dense_mm is not None:
+        paths.append(_verification_figure(stored_design, out / "verification.png"))
+    return paths
+
+
+def _design_title(d: StoredDesign) -> str:
+    head = f"{d.spec_name}: {d.status}"
+    if d.K is not None:
+        head += ", K = [" + ", ".join(f"{k:.4g}" for k in d.K) + "]"
+    return head
+
+
+def _statics_figure(d: StoredDesign, path: Path) -> Path:
+    u = d.units
+    y = d.y_plant_mm
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(13, 5.2), layout="constrained")
+    fig.suptitle(_design_title(d))
+
+    # (a) Fig. 2(d): f_eq(y, v) for several voltages, zero-force equilibria, unstable band
+    cmap = plt.get_cmap("viridis")
+    nv = d.statics_v_kV.size
+    for k, (v, f) in enumerate(zip(d.statics_v_kV, d.statics_f_eq_N)):
+        ax0.plot(y, f, color=cmap(k / max(nv - 1, 1)), lw=1.4, label=f"{v:g} kV")
+    ax0.axhline(0.0, color="k", lw=0.7)
+    for band in d.unstable_band_0V_mm:
+        ax0.axvspan(*band, color="tab:red", alpha=0.10, lw=0)
+    for band in d.unstable_band_vmax_mm:
+        ax0.axvspan(*band, fill=False, hatch="//", edgecolor="tab:red", alpha=0.35, lw=0)
+    st = d.equilibria_f0_stable
+    ax0.plot(d.equilibria_f0_y_mm[st], np.zeros(st.sum()), "o", color="k", ms=6, zorder=5)
+    ax0.plot(d.equilibria_f0_y_mm[~st], np.zeros((~st).sum()), "o", mfc="white", mec="k", ms=6, zorder=5)
+    _domain_lines(ax0, d, label=False)
+    lo, hi = d.y_domain_mm
+    inside = (y >= lo) & (y <= hi)
+    ax0.set_ylim(*_limits([d.statics_f_eq_N[:, inside], [0.0]]))
+    ax0.set_xlim(y[0], y[-1])
+    handles, labels = ax0.get_legend_handles_labels()
+    handles += [Line2D([], [], ls="", marker="o", color="k"), Line2D([], [], ls="", marker="o", mfc="white", mec="k"),
+                plt.Rectangle((0, 0), 1, 1, color="tab:red", alpha=0.15),
+                plt.Rectangle((0, 0), 1, 1, fill=False, hatch="//", edgecolor="tab:red", alpha=0.5),
+                Line2D([], [], color="0.4", ls=":")]
+    labels += ["stable equilibrium (f = 0)", "unstable equilibrium (f = 0)", "open-loop unstable (0 kV)",
+               f"open-loop unstable ({d.v_max_kV:g} kV)", "design domain"]
+    ax0.legend(handles, labels, fontsize=8, ncol=2, loc="upper right")
+    ax0.set_title("Static characteristics f_eq(y, v) (Fig. 2(d))")
+    ax0.set_xlabel(_label("displacement y", u.get("y_plant_mm")))
+    ax0.set_ylabel(_label("external force f", u.get("statics_f_eq_N")))
+    ax0.grid(alpha=0.3)
+
+    # (b) Fig. 3: achievable region, desired profile, force range of the experiment
+    _static_region(ax1, d)
+    if d.region_f_N is not None:
+        ins = d.region_inside.astype(bool)
+        ax1.plot(d.region_y_star_mm[ins], d.region_f_N[ins], color="tab:green", lw=3.5, alpha=0.6,
+                 label="profile over the force range (inside)")
+        if (~ins).any():
+            ax1.plot(d.region_y_star_mm[~ins], d.region_f_N[~ins], "x", color="tab:red", ms=4,
+                     label="profile outside the achievable region")
+    if d.reachable_mm is not None:
+        ax1.axvspan(*d.reachable_mm, color="tab:orange", alpha=0.08, lw=0, label="reachable equilibria")
+    _domain_lines(ax1, d)
+    f_vals = [d.profile_f_N[inside], [0.0]] + ([d.region_f_N] if d.region_f_N is not None else [])
+    ax1.set_ylim(*_limits(f_vals, pad=0.25))
+    ax1.set_xlim(max(y[0], lo - 0.5), min(y[-1], hi + 0.5))
+    ax1.legend(fontsize=8, loc="best")
+    ax1.set_title("Achievable region and desired profile (Fig. 3)")
+    ax1.set_xlabel(_label("displacement y", u.get("y_plant_mm")))
+    ax1.set_ylabel(_label("external force f", u.get("profile_f_N")))
+    ax1.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def _capacitance_figure(d: StoredDesign, path: Path) -> Path:
+    u = d.units
+    y = d.y_plant_mm
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.2), layout="constrained")
+    fig.suptitle(f"{d.spec_name}: electrical model of the {d.plant_kind} plant (RC circuit (33))")
+    for ax, key, name in ((ax0, "Ce_nF", "capacitance Ce"), (ax1, "Re_kohm", "resistance Re")):
+        ax.plot(y, d.plant_functions[key], color="tab:blue", lw=1.6, label=f"{name}(y)")
+        ax.axvspan(*d.y_domain_mm, color="tab:green", alpha=0.08, lw=0, label="design domain")
+        ax.set_xlabel(_label("displacement y", u.get("y_plant_mm")))
+        ax.set_ylabel(_label(name, u.get(key)))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper left")
+    ax0.set_title("Equivalent capacitance (Fig. 5)")
+    ax1.set_title("Equivalent series resistance")
+    return _save(fig, path)
+
+
+def _verification_figure(d: StoredDesign, path: Path) -> Path:
+    u = d.units
+    yd = d.y_dense_mm
+    ylab = _label("displacement y", u.get("y_dense_mm"))
+    fig, axs = plt.subplots(2, 2, figsize=(12, 8), layout="constrained")
+    verdict = "passed" if d.verification_passed else "FAILED"
+    fig.suptitle(f"{_design_title(d)}; verification {verdict}")
+
+    ax = axs[0, 0]
+    ax.plot(yd, d.lmi24_max_eig_dense, color="tab:blue", lw=1.4, label=f"dense grid ({yd.size} points)")
+    ax.plot(d.y_grid_mm, d.lmi24_max_eig_grid, "o", color="tab:orange", ms=4, label=f"design grid ({d.y_grid_mm.size})")
+    ax.axhline(0.0, color="k", lw=0.9, label="limit (< 0)")
+    ax.set_title("LMI (24): largest eigenvalue")
+    ax.set_xlabel(ylab)
+    ax.set_ylabel(_label("max eig (24)", u.get("lmi24_max_eig_dense")))
+
+    ax = axs[0, 1]
+    ax.plot(yd, d.hinf_dense, color="tab:blue", lw=1.4, label="frozen-point ||T_fz||_inf")
+    ax.axhline(d.lam, color="tab:red", lw=1.2, ls="--", label=f"lambda = {d.lam:g}")
+    ax.set_ylim(0.0, 1.15 * max(d.lam, float(np.nanmax(d.hinf_dense))))
+    ax.set_title("Frozen-point H-infinity norm f -> z")
+    ax.set_xlabel(ylab)
+    ax.set_ylabel(_label("H-inf norm", u.get("hinf_dense")))
+
+    ax = axs[1, 0]
+    re = d.poles_dense.real
+    sc = None
+    for j in range(re.shape[1]):
+        sc = ax.scatter(yd, re[:, j], c=np.abs(d.poles_dense.imag[:, j]), s=4, cmap="plasma",
+                        vmin=0.0, vmax=max(float(np.abs(d.poles_dense.imag).max()), 1e-9))
+    ax.set_yscale("symlog", linthresh=1.0)
+    ax.axhline(0.0, color="k", lw=0.9)
+    fig.colorbar(sc, ax=ax, label=_label("|imaginary part|", u.get("poles_dense").replace("1/s", "rad/s")
+                                         if u.get("poles_dense") else None))
+    ax.set_title(f"Frozen closed-loop poles (15), (18): real parts ({re.shape[1]} per point)")
+    ax.set_xlabel(ylab)
+    ax.set_ylabel(_label("Re(pole)", u.get("poles_dense")))
+
+    ax = axs[1, 1]
+    ax.plot(yd, d.spectral_abscissa_dense, color="tab:blue", lw=1.4, label="max Re(pole)")
+    ax.axhline(0.0, color="k", lw=0.9, label="limit (< 0)")
+    ax.set_title("Spectral abscissa of the frozen closed loop")
+    ax.set_xlabel(ylab)
+    ax.set_ylabel(_label("spectral abscissa", u.get("spectral_abscissa_dense")))
+    for ax in axs.ravel():
+        ax.grid(alpha=0.3)
+        if ax is not axs[1, 0]:
+            ax.legend(fontsize=8, loc="best")
+    return _save(fig, path)
+
+
+# ---------------------------------------------------------------------------------------------
+# Simulation figures
+# ---------------------------------------------------------------------------------------------
+def simulation_figures(stored_design: StoredDesign, stored_sim: StoredSimulation, out_dir: str | Path) -> list[Path]:
+    """Write ``run_<spec>.png`` (Figs. 8-10 layout) and ``sensing_<spec>.png``; return their paths.
+
+    Parameters
+    ----------
+    stored_design : StoredDesign
+        Supplies the static curves, the desired profile and v_max for the trajectory panel.
+    stored_sim : StoredSimulation
+        All its runs go into the same figures (ideal red, rig blue).
+    out_dir : directory (created)
+    """
+    out = Path(out_dir)
+    name = stored_sim.spec_name
+    return [_run_figure(stored_design, stored_sim, out / f"run_{name}.png"),
+            _sensing_figure(stored_design, stored_sim, out / f"sensing_{name}.png")]
+
+
+def _metric_text(sim: StoredSimulation, key: str, fmt: str) -> str:
+    parts = [f"{m} {r.metrics[key]:{fmt}}" for m, r in sim.runs.items() if key in r.metrics]
+    return ", ".join(parts)
+
+
+def _run_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
+    runs = list(sim.runs.items())
+    first = runs[0][1] if runs else None
+    un = first.units if first is not None else {}
+    fig, axs = plt.subplots(2, 2, figsize=(13.5, 8.8), layout="constrained")
+    fig.suptitle(f"{sim.spec_name}: interaction control, {d.profile_kind} profile "
+                 f"(k* = {d.k_star_N_per_mm:g} N/mm, y0* = {d.y0_star_mm:g} mm)")
+    ax_f, ax_y, ax_e, ax_fy = axs[0, 0], axs[0, 1], axs[1, 0], axs[1, 1]
+    for ax in (ax_f, ax_y, ax_e):
+        _shade_warmup(ax, sim)
+    tlab = _label("time t", un.get("time_s"))
+
+    # (a) reference and measured force
+    if first is not None:
+        _plot_t(ax_f, first, "f_ref", color="k", lw=1.2, ls="--", label="reference f_ref", zorder=4)
+    for k, (mode, run) in enumerate(runs):
+        st = _mode_style(mode, k)
+        _plot_t(ax_f, run, "f_meas", color=st["color"], lw=0.8, alpha=0.85,
+                label=f"measured, {_run_label(mode, run, k)}")
+    ax_f.set_title("Reference and measured force")
+    ax_f.set_xlabel(tlab)
+    ax_f.set_ylabel(_label("force f", un.get("f_ref")))
+
+    # (b) displacement: true, self-sensed, desired
+    for k, (mode, run) in enumerate(runs):
+        st = _mode_style(mode, k)
+        _plot_t(ax_y, run, "y", color=st["color"], lw=1.1, label=f"y, {st['label']}")
+        if not np.array_equal(run.signals["y_hat"], run.signals["y"]):
+            _plot_t(ax_y, run, "y_hat", color=st["color"], lw=0.6, alpha=0.45, label=f"y_hat (self-sensed), {mode}")
+        _plot_t(ax_y, run, "y_star", color="k" if k == 0 else "0.5", lw=1.0, ls="--", label=f"desired y*, {mode}")
+    ax_y.set_title("Displacement: true, self-sensed and desired")
+    ax_y.set_xlabel(tlab)
+    ax_y.set_ylabel(_label("displacement y", un.get("y")))
+
+    # (c) interaction error
+    for k, (mode, run) in enumerate(runs):
+        st = _mode_style(mode, k)
+        _plot_t(ax_e, run, "e_i_true", color=st["color"], lw=0.9, label=_run_label(mode, run, k))
+    ax_e.axhline(0.0, color="k", lw=0.7)
+    rms = _metric_text(sim, "rms_e_i_mm", ".3g")
+    ax_e.set_title("Interaction error y - y* (11)" + (f"; RMS [mm]: {rms}" if rms else ""))
+    ax_e.set_xlabel(tlab)
+    ax_e.set_ylabel(_label("interaction error e_i", un.get("e_i_true")))
+
+    # (d) force-displacement trajectory over the achievable region
+    ys = [r.signals["y"] for _, r in runs] + [r.signals["y_star"] for _, r in runs]
+    fs = [r.signals["f_dea"] for _, r in runs]
+    xlim = _limits(ys, pad=0.15, floor=0.5)
+    ylim = _limits(fs, pad=0.15, floor=0.005)
+    _static_region(ax_fy, d, (xlim[0] - 0.5, xlim[1] + 0.5))
+    for k, (mode, run) in enumerate(runs):
+        st = _mode_style(mode, k)
+        s = _stride(run.time_s.size)
+        ax_fy.plot(run.signals["y"][s], run.signals["f_dea"][s], color=st["color"], lw=0.8, alpha=0.8,
+                   label=_run_label(mode, run, k))
+    ax_fy.set_xlim(*xlim)
+    ax_fy.set_ylim(*ylim)
+    ax_fy.set_title("Force-displacement trajectory")
+    ax_fy.set_xlabel(_label("displacement y", un.get("y")))
+    ax_fy.set_ylabel(_label("force on the DEA f_dea", un.get("f_dea")))
+
+    for ax in axs.ravel():
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7.5, loc="best")
+    return _save(fig, path)
+
+
+def _sensing_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
+    runs = list(sim.runs.items())
+    un = runs[0][1].units if runs else {}
+    fig, axs = plt.subplots(4, 1, figsize=(12, 11), sharex=True, layout="constrained")
+    fig.suptitle(f"{sim.spec_name}: self-sensing and voltage")
+    for ax in axs:
+        _shade_warmup(ax, sim)
+
+    ax = axs[0]
+    for k, (mode, run) in enumerate(runs):
+        st = _mode_style(mode, k)
+        _plot_t(ax, run, "y", color=st["color"], lw=1.1, label=f"y (true), {st['label']}")
+        if not np.array_equal(run.signals["y_hat"], run.signals["y"]):
+            _plot_t(ax, run, "y_hat", color="k", lw=0.6, alpha=0.5, label=f"y_hat (self-sensed), {mode}")
+    ax.set_title("True and self-sensed displacement")
+    ax.set_ylabel(_label("displacement", un.get("y")))
+
+    ax = axs[1]
+    for k, (mode, run) in enumerate(runs):
+        st = _mode_style(mode, k)
+        err = np.asarray(run.signals["y_hat"], dtype=float) - np.asarray(run.signals["y"], dtype=float)
+        t, e = _envelope(run.time_s, err)
+        ax.plot(t, e, color=st["color"], lw=0.7, label=st["label"])
+    ax.axhline(0.0, color="k", lw=0.7)
+    srms = _metric_text(sim, "sensing_rms_mm", ".3g")
+    ax.set_title("Self-sensing error y_hat - y" + (f"; RMS [mm]: {srms}" if srms else ""))
+    ax.set_ylabel(_label("sensing error", un.get("y_hat")))
+
+    ax = axs[2]
+    drawn = False
+    for k, (mode, run) in enumerate(runs):
+        ce = np.asarray(run.signals.get("Ce_hat", np.zeros(0)), dtype=float)
+        if ce.size == 0 or not np.isfinite(ce).any() or np.nanmax(np.abs(ce)) == 0:
+            continue  # no estimator in this mode (ideal)
+        st = _mode_style(mode, k)
+        _plot_t(ax, run, "Ce_hat", color=st["color"], lw=0.8, label=f"Ce_hat (RLS (34)), {mode}")
+        model = np.interp(run.signals["y"], d.y_plant_mm, d.plant_functions["Ce_nF"])  # stored Ce(y) curve
+        t, c = _envelope(run.time_s, model)
+        ax.plot(t, c, color="k", lw=0.9, ls="--", label=f"Ce(y) of the plant at the true y, {mode}")
+        drawn = True
+    if not drawn:
+        ax.text(0.5, 0.5, "no capacitance estimate in these runs", ha="center", va="center", transform=ax.transAxes)
+    ax.set_title("Estimated capacitance")
+    ax.set_ylabel(_label("capacitance", un.get("Ce_hat", d.units.get("Ce_nF"))))
+
+    ax = axs[3]
+    for k, (mode, run) in enumerate(runs):
+        st = _mode_style(mode, k)
+        _plot_t(ax, run, "v_dea", color=st["color"], lw=0.5, alpha=0.35, label=f"v_dea (at the DEA), {mode}")
+        _plot_t(ax, run, "v_cmd", color=st["color"], lw=1.1, label=f"v_cmd (commanded), {mode}")
+    ax.axhline(d.v_max_kV, color="k", lw=1.0, ls="--", label=f"v_max = {d.v_max_kV:g} kV")
+    ax.set_ylim(bottom=min(0.0, ax.get_ylim()[0]), top=1.08 * d.v_max_kV)
+    ax.set_title("Voltage")
+    ax.set_ylabel(_label("voltage", un.get("v_cmd")))
+    ax.set_xlabel(_label("time t", un.get("time_s")))
+    for ax in axs:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7.5, loc="upper right", ncol=2)
+    return _save(fig, path)
