@@ -17,9 +17,23 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import re
+
 import yaml
 
 from .errors import SpecError
+
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that also reads 1e5 / 1.0e-3 (YAML 1.2 floats) as numbers, not strings."""
+
+
+_Loader.yaml_implicit_resolvers = {k: list(v) for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?(?:[eE][-+]?[0-9]+)$|^[-+]?\.[0-9_]+(?:[eE][-+]?[0-9]+)$""", re.X),
+    list("-+0123456789."),
+)
 
 
 def _f(default, lo=None, hi=None, lo_open=False, hi_open=False, choices=None, doc=""):
@@ -249,14 +263,21 @@ def _number(path: str, v, integer: bool):
     return v
 
 
+def _allowed(meta) -> str:
+    parts = []
+    if meta.get("lo") is not None:
+        parts.append(f"{'>' if meta.get('lo_open') else '>='} {meta['lo']}")
+    if meta.get("hi") is not None:
+        parts.append(f"{'<' if meta.get('hi_open') else '<='} {meta['hi']}")
+    return " and ".join(parts)
+
+
 def _check_range(path: str, v, meta) -> None:
     lo, hi = meta.get("lo"), meta.get("hi")
-    if lo is not None and (v < lo or (meta.get("lo_open") and v == lo)):
-        op = ">" if meta.get("lo_open") else ">="
-        raise SpecError(f"{path}: {_fmt(v)} is out of range; allowed: {op} {lo}" + (f" and <= {hi}" if hi is not None else ""))
-    if hi is not None and (v > hi or (meta.get("hi_open") and v == hi)):
-        op = "<" if meta.get("hi_open") else "<="
-        raise SpecError(f"{path}: {_fmt(v)} is out of range; allowed: {op} {hi}")
+    below = lo is not None and (v < lo or (meta.get("lo_open") and v == lo))
+    above = hi is not None and (v > hi or (meta.get("hi_open") and v == hi))
+    if below or above:
+        raise SpecError(f"{path}: {_fmt(v)} is out of range; allowed: {_allowed(meta)}")
 
 
 def _parse_value(path: str, tp, v, meta):
@@ -404,7 +425,7 @@ def _cross_checks(spec: Spec) -> Spec:
 def parse_spec(text: str, path: Path | None = None) -> LoadedSpec:
     """Parse and validate spec ``text``; ``path`` only names it and resolves relative files."""
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_Loader)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
@@ -442,11 +463,5 @@ def schema_rows(cls=Spec, prefix: str = ""):
             continue
         m = f.metadata
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        rule = []
-        if m.get("choices"):
-            rule.append(" | ".join(m["choices"]))
-        if m.get("lo") is not None:
-            rule.append(f"{'>' if m.get('lo_open') else '>='} {m['lo']}")
-        if m.get("hi") is not None:
-            rule.append(f"{'<' if m.get('hi_open') else '<='} {m['hi']}")
-        yield key, default, ", ".join(rule), m.get("doc", "")
+        rule = " | ".join(m["choices"]) if m.get("choices") else _allowed(m)
+        yield key, default, rule, m.get("doc", "")

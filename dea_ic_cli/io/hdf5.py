@@ -160,6 +160,8 @@ class StoredDesign:
     warnings : tuple of str
     K : (n_m,) or None
         Physical gain of u = -K x_m (18), (32), kV^2 per unit of each x_m entry.
+    K_element_units : tuple of str
+        Unit of each entry of K ('kV^2/(mm s)', 'kV^2/mm', ...); () without K.
     K_tilde : (n_m,) or None
     gamma, norm_KW : float or None
     lam : float
@@ -185,6 +187,8 @@ class StoredDesign:
     y_dense_mm, lmi24_max_eig_dense, spectral_abscissa_dense, hinf_dense : (M,) or None
     lmi24_max_eig_grid : (N,) or None
     poles_dense : (M, n_a) complex or None
+        Frozen closed-loop poles; units['poles_dense'] (real parts) and
+        units['poles_dense_imag'] (imaginary parts).
     units : dict field name -> unit
         The ``units`` attribute of the dataset behind each array field.
     """
@@ -226,6 +230,7 @@ class StoredDesign:
     advice: str
     warnings: tuple[str, ...]
     K: np.ndarray | None
+    K_element_units: tuple[str, ...]
     K_tilde: np.ndarray | None
     gamma: float | None
     norm_KW: float | None
@@ -748,7 +753,7 @@ def read_design(path: str | Path) -> StoredDesign:
         poles = None
         if has_ver:
             poles = a("design/verification/poles_dense_real", "poles_dense") \
-                + 1j * a("design/verification/poles_dense_imag")
+                + 1j * a("design/verification/poles_dense_imag", "poles_dense_imag")
         v = "design/verification/"
         stored = StoredDesign(
             path=path, file_sha256=file_sha256(path), **root,
@@ -775,7 +780,9 @@ def read_design(path: str | Path) -> StoredDesign:
             region_v_needed_kV=r.opt("profile/region/v_needed_kV", "region_v_needed_kV"),
             status=status, advice=_text(r.attr("design", "advice", "", False)),
             warnings=_texts(r.attr("design", "warnings", None, False)),
-            K=r.opt("design/K", "K"), K_tilde=r.opt("design/K_tilde", "K_tilde"),
+            K=r.opt("design/K", "K"),
+            K_element_units=_texts(r.attr("design/K", "element_units", None, False)) if r.has("design/K") else (),
+            K_tilde=r.opt("design/K_tilde", "K_tilde"),
             gamma=r.opt_scalar("design/gamma", "gamma"), norm_KW=r.opt_scalar("design/norm_KW", "norm_KW"),
             lam=r.scalar("design/lambda", "lam"), W=a("design/W", "W"),
             P1=r.opt("design/P1", "P1"), P2=r.opt("design/P2", "P2"), Y=r.opt("design/Y", "Y"),
