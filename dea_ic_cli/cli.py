@@ -28,8 +28,8 @@ from typing import Optional
 import typer
 
 from . import __version__
-from .errors import DeaIcError, InfeasibleError, NumericalError, ResultFileError, SpecError, StaleResultError, UsageError
-from .workspace import DEFAULT_OUT, Experiment, experiment_for_spec, resolve_target, set_current
+from .errors import DeaIcError, NumericalError, UsageError
+from .workspace import DEFAULT_OUT, Experiment, resolve_target, set_current
 
 log = logging.getLogger("dea_ic_cli")
 
@@ -116,28 +116,6 @@ def _design_summary(d, exp: Experiment) -> dict:
     }
 
 
-def run_design(spec: Path, out: Path):
-    """Design one spec and write its design.h5; returns (loaded, design, experiment)."""
-    from .design.synthesis import design_from_spec, model_from_spec
-    from .io.hdf5 import write_design
-    from .provenance import code_version
-    from .spec import load_spec
-
-    loaded = load_spec(spec)
-    exp = experiment_for_spec(loaded, out)
-    design = design_from_spec(loaded)
-    plant, _, _ = model_from_spec(loaded)
-    write_design(exp.design_path, loaded, design, plant, code_version())
-    return loaded, design, exp
-
-
-def design_exit(design) -> None:
-    if design.status == "infeasible":
-        raise InfeasibleError(f"design infeasible: {design.advice}")
-    if design.status != "designed":
-        raise NumericalError(f"design {design.status.replace('_', ' ')}: {design.advice}")
-
-
 @app.command()
 def design(spec: Path = typer.Argument(..., help="Spec file (YAML)."),
            out: Path = typer.Option(DEFAULT_OUT, "--out", help="Results root; writes OUT/<spec-name>/design.h5."),
@@ -147,14 +125,15 @@ def design(spec: Path = typer.Argument(..., help="Spec file (YAML)."),
     Example: dea-ic design specs/fig8a.yaml
     """
     def go():
-        loaded, d, exp = run_design(spec, out)
+        from .pipeline import design_step, raise_for_design_status
+        loaded, d, exp = design_step(spec, out)
         set_current(exp, out)
         summary = _design_summary(d, exp)
         if as_json:
             typer.echo(json.dumps(summary, indent=1))
         else:
             _print_design(d, exp)
-        design_exit(d)
+        raise_for_design_status(d.status, d.advice)
     _run(go)
 
 
@@ -195,12 +174,119 @@ def verify(design_file: Path = typer.Argument(..., help="A design.h5 written by 
         if sd.K is None or sd.P1 is None:
             raise NumericalError(f"{design_file}: holds no certificate (status {sd.status})")
         loaded = parse_spec(sd.spec_text)
-        ver = reverify(loaded, sd)
+        ver = reverify(loaded, sd.normalisation(), sd.P1, sd.P2, sd.Y, sd.K, sd.gamma, sd.lam, sd.W)
         for c in ver.checks:
             typer.echo(f"  {c.describe()}")
         if not ver.passed:
             raise NumericalError(f"{design_file}: the stored certificate does not verify")
         typer.echo(f"{design_file}: certificate verified ({len(ver.checks)} checks passed)")
+    _run(go)
+
+
+def _targets(target: Optional[str], all_: bool, out: Path) -> list[Experiment]:
+    from .workspace import all_experiments
+    if all_:
+        if target is not None:
+            raise UsageError("give either a target or --all, not both")
+        exps = all_experiments(out)
+        if not exps:
+            raise UsageError(f"--all: no experiments with a design.h5 under {out}/")
+        return exps
+    return [resolve_target(target, out)]
+
+
+@app.command()
+def simulate(target: Optional[str] = typer.Argument(None, help="Spec file or results folder; default: the current experiment."),
+             all_: bool = typer.Option(False, "--all", help="Every experiment under --out."),
+             mode: Optional[str] = typer.Option(None, "--mode", help="ideal or rig (default: the spec's modes, both)."),
+             out: Path = typer.Option(DEFAULT_OUT, "--out", help="Results root."),
+             force: bool = typer.Option(False, "--force", help="Use a design even if the spec changed since.")):
+    """Emulate the experiment (ideal and rig modes) against the stored design; writes simulation.h5.
+
+    Example: dea-ic design specs/fig8a.yaml && dea-ic simulate
+    """
+    def go():
+        from .pipeline import raise_if_aborted, simulate_step
+        if mode is not None and mode not in ("ideal", "rig"):
+            raise UsageError(f"--mode: {mode!r} is not one of ideal, rig")
+        for exp in _targets(target, all_, out):
+            typer.echo(f"experiment: {exp.name}" + (" (current)" if target is None and not all_ else ""))
+            res = simulate_step(exp, out, [mode] if mode else None, force)
+            for n in res.notes:
+                typer.echo(f"note: {n}", err=True)
+            _print_metrics(res)
+            typer.echo(f"  -> {exp.simulation_path}")
+            raise_if_aborted(res)
+    _run(go)
+
+
+def _print_metrics(res) -> None:
+    for m, met in res.metrics.items():
+        status, msg, wall, t_end = res.statuses[m]
+        st = [f"{x:.3f}" for x in met.settling_times_s]
+        typer.echo(f"  {m:5s} {status}: {t_end:.2f} s simulated in {wall:.2f} s wall ({t_end / max(wall, 1e-9):.0f}x real time)")
+        typer.echo(f"        RMS e_i {met.rms_e_i_mm * 1e3:.1f} um, peak {met.peak_e_i_mm * 1e3:.1f} um, stroke "
+                   f"{met.stroke_mm:.3f} mm, sensing RMS {met.sensing_rms_mm * 1e3:.1f} um, saturated "
+                   f"{met.saturation_share:.1%}, peak v {met.peak_v_kV:.3f} kV, in domain {met.in_domain}")
+        if st:
+            typer.echo(f"        settling after steps (s): {', '.join(st)}")
+
+
+@app.command()
+def report(target: Optional[str] = typer.Argument(None, help="Spec file or results folder; default: the current experiment."),
+           all_: bool = typer.Option(False, "--all", help="Every experiment under --out."),
+           out: Path = typer.Option(DEFAULT_OUT, "--out", help="Results root."),
+           force: bool = typer.Option(False, "--force", help="Report even if the results are stale.")):
+    """Write the figures (PNG) and traces.h5 from the stored results; never recomputes.
+
+    Example: dea-ic report results/fig8a
+    """
+    def go():
+        from .pipeline import report_step
+        for exp in _targets(target, all_, out):
+            typer.echo(f"experiment: {exp.name}" + (" (current)" if target is None and not all_ else ""))
+            res = report_step(exp, force)
+            for n in res.notes:
+                typer.echo(f"note: {n}", err=True)
+            for p in res.paths:
+                typer.echo(f"  {p}")
+    _run(go)
+
+
+@app.command()
+def batch(specs: Path = typer.Argument(Path("specs"), help="Folder of spec files (*.yaml)."),
+          out: Path = typer.Option(DEFAULT_OUT, "--out", help="Results root."),
+          jobs: int = typer.Option(0, "--jobs", "-j", help="Parallel processes (default: the core count)."),
+          force: bool = typer.Option(False, "--force", help="Rerun even up-to-date results.")):
+    """Design, simulate and report every spec in a folder; writes OUT/summary.md and summary.csv.
+
+    Example: dea-ic batch specs --jobs 2
+    """
+    def go():
+        import os
+
+        from .batch import run_batch, summary_csv, summary_markdown
+        from .workspace import atomic_write_text
+        if not specs.is_dir():
+            raise UsageError(f"{specs}: not a folder of spec files")
+        paths = sorted(list(specs.glob("*.yaml")) + list(specs.glob("*.yml")))
+        if not paths:
+            raise UsageError(f"{specs}: holds no *.yaml spec")
+        n = jobs or os.cpu_count() or 1
+
+        def show(r):
+            typer.echo(f"{'FAIL' if r.failed else 'ok  '} {r.spec:12s} {r.steps:24s} {r.wall_s:7.1f} s"
+                       + (f"  {r.error}" if r.failed else ""))
+        rows = run_batch(paths, out, n, force, on_row=show)
+        md, csv_text = summary_markdown(rows), summary_csv(rows)
+        atomic_write_text(out / "summary.md", md)
+        atomic_write_text(out / "summary.csv", csv_text)
+        typer.echo(md)
+        typer.echo(f"summary: {out / 'summary.md'}, {out / 'summary.csv'}")
+        failed = [r.spec for r in rows if r.failed]
+        if failed:
+            typer.echo(f"error: {len(failed)} of {len(rows)} specs failed: {', '.join(failed)}", err=True)
+            raise typer.Exit(EXIT_BATCH_FAILED)
     _run(go)
 
 

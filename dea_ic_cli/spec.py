@@ -450,7 +450,10 @@ def load_spec(path: str | Path) -> LoadedSpec:
         raise SpecError(f"{path}: no such spec file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise SpecError(f"{path}: cannot read the spec file ({exc})") from None
-    return parse_spec(text, path)
+    try:
+        return parse_spec(text, path)
+    except SpecError as exc:
+        raise SpecError(f"{path}: {exc}") from None
 
 
 def schema_rows(cls=Spec, prefix: str = ""):

@@ -17,6 +17,7 @@ import pytest
 from dea_ic_cli.design.synthesis import design_from_spec, model_from_spec
 from dea_ic_cli.errors import ResultFileError, StaleResultError
 from dea_ic_cli.io import hdf5
+from dea_ic_cli.model.plant import ReferencePlant
 from dea_ic_cli.io.hdf5 import (file_sha256, read_design, read_simulation, write_design, write_simulation,
                                 write_traces)
 from dea_ic_cli.sim.trace import SIGNALS, Metrics, Trace
@@ -54,7 +55,7 @@ def synthetic_runs(k_star_N_per_mm: float = 0.013, y0_star_mm: float = 2.9,
                    e_i=y_hat - y_star, e_i_true=y - y_star, x2=np.gradient(y, t), x2_hat=np.gradient(y_hat, t),
                    u=v_cmd**2, u_raw=v_cmd**2, v_cmd=v_cmd,
                    v_dea=v_cmd + noise * 0.05 * np.sin(2 * np.pi * 1000 * t),
-                   Ce_hat=(0.16 + 0.03 * (y - 2.0)) * (1 + noise * 0.01 * rng.standard_normal(t.size)) if noise
+                   Ce_hat=ReferencePlant().Ce_nF(y) * (1 + 0.01 * rng.standard_normal(t.size)) if noise
                    else np.full(t.size, np.nan))
         traces[mode] = Trace(mode=mode, time_s=t, signals=sig, rates_hz=dict(acquisition=rate_hz, control=5000.0),
                              decimate=1, scheme="synthetic test data", wall_s=0.01)

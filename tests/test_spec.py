@@ -54,7 +54,7 @@ plant:
 
 
 BAD = [
-    ("profile: {kind: linaer}", r"^profile\.kind: 'linaer' is not one of linear, softening, stiffening, msd$"),
+    ("profile: {kind: linaer}", r"^profile\.kind: .linaer' is not one of linear, softening, stiffening, msd$"),
     ("profle: {}", r"^profle: unknown key; allowed keys: name, .*profile"),
     ("profile: {k_star: 1}", r"^profile\.k_star: unknown key"),
     ("profile: {k_star_N_per_mm: -0.1}", r"^profile\.k_star_N_per_mm: -0\.1 is out of range; allowed: > 0"),

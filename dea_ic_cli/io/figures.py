@@ -11,6 +11,7 @@ red and the emulated rig run blue).  PNGs are written atomically (temporary file
 from __future__ import annotations
 
 import logging
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -32,6 +33,7 @@ envelope keeps peaks and noise bands (plain striding would alias the 1 kHz probe
 MODE_STYLE = {"ideal": dict(color="tab:red", label="ideal (simulation)"),
               "rig": dict(color="tab:blue", label="rig (emulated experiment)")}
 OTHER_COLORS = ("tab:green", "tab:purple", "tab:brown")
+TITLE_WRAP_CHARS = 160
 WARMUP_COLOR = "0.92"
 REGION_COLOR = "0.85"
 
@@ -109,8 +111,8 @@ def _static_region(ax, d: StoredDesign, y_range: tuple[float, float] | None = No
     sel = slice(None) if y_range is None else (y >= y_range[0]) & (y <= y_range[1])
     ax.fill_between(y[sel], d.f_eq_0V_N[sel], d.f_eq_vmax_N[sel], color=REGION_COLOR, lw=0,
                     label=f"achievable (0 to {d.v_max_kV:g} kV)")
-    ax.plot(y[sel], d.f_eq_0V_N[sel], color="0.45", lw=1.0, ls="-.", label="DEA at 0 kV")
-    ax.plot(y[sel], d.f_eq_vmax_N[sel], color="0.2", lw=1.0, ls="-.", label=f"DEA at {d.v_max_kV:g} kV")
+    ax.plot(y[sel], d.f_eq_0V_N[sel], color="0.25", lw=1.1, ls=":", label="DEA at 0 kV")
+    ax.plot(y[sel], d.f_eq_vmax_N[sel], color="0.25", lw=1.1, ls="-.", label=f"DEA at {d.v_max_kV:g} kV")
     ax.plot(y[sel], d.profile_f_N[sel], color="k", lw=1.6, ls="--", label=f"desired ({d.profile_kind})")
 
 
@@ -138,18 +140,23 @@ def design_figures(stored_design: StoredDesign, out_dir: str | Path) -> list[Pat
     return paths
 
 
-def _design_title(d: StoredDesign) -> str:
+def _design_title(d: StoredDesign, extra: str = "") -> str:
+    """Spec name, status and K on the first line (+ ``extra``), then the advice and warnings, wrapped."""
     head = f"{d.spec_name}: {d.status}"
     if d.K is not None:
-        head += ", K = [" + ", ".join(f"{k:.4g}" for k in d.K) + "]"
-    return head
+        units = d.K_element_units if len(d.K_element_units) == d.K.size else ("",) * d.K.size
+        head += ", K = [" + ", ".join(f"{k:.4g} {un}".rstrip() for k, un in zip(d.K, units)) + "]"
+    head += extra
+    notes = ([f"advice: {d.advice}"] if d.advice else []) + [f"warning: {w}" for w in d.warnings]
+    lines = [ln for note in notes for ln in textwrap.wrap(note, TITLE_WRAP_CHARS)]
+    return "\n".join([head] + lines)
 
 
 def _statics_figure(d: StoredDesign, path: Path) -> Path:
     u = d.units
     y = d.y_plant_mm
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(13, 5.2), layout="constrained")
-    fig.suptitle(_design_title(d))
+    fig.suptitle(_design_title(d), fontsize=10)
 
     # (a) Fig. 2(d): f_eq(y, v) for several voltages, zero-force equilibria, unstable band
     cmap = plt.get_cmap("viridis")
@@ -176,7 +183,7 @@ def _statics_figure(d: StoredDesign, path: Path) -> Path:
                 Line2D([], [], color="0.4", ls=":")]
     labels += ["stable equilibrium (f = 0)", "unstable equilibrium (f = 0)", "open-loop unstable (0 kV)",
                f"open-loop unstable ({d.v_max_kV:g} kV)", "design domain"]
-    ax0.legend(handles, labels, fontsize=8, ncol=2, loc="upper right")
+    ax0.legend(handles, labels, fontsize=8, ncol=2, loc="lower left")
     ax0.set_title("Static characteristics f_eq(y, v) (Fig. 2(d))")
     ax0.set_xlabel(_label("displacement y", u.get("y_plant_mm")))
     ax0.set_ylabel(_label("external force f", u.get("statics_f_eq_N")))
@@ -188,16 +195,23 @@ def _statics_figure(d: StoredDesign, path: Path) -> Path:
         ins = d.region_inside.astype(bool)
         ax1.plot(d.region_y_star_mm[ins], d.region_f_N[ins], color="tab:green", lw=3.5, alpha=0.6,
                  label="profile over the force range (inside)")
-        if (~ins).any():
-            ax1.plot(d.region_y_star_mm[~ins], d.region_f_N[~ins], "x", color="tab:red", ms=4,
+        out = ~ins & np.isfinite(d.region_y_star_mm)
+        if out.any():
+            ax1.plot(d.region_y_star_mm[out], d.region_f_N[out], "x", color="tab:red", ms=4,
                      label="profile outside the achievable region")
-    if d.reachable_mm is not None:
-        ax1.axvspan(*d.reachable_mm, color="tab:orange", alpha=0.08, lw=0, label="reachable equilibria")
+        for k, f in enumerate((d.region_f_N.min(), d.region_f_N.max())):
+            ax1.axhline(f, color="tab:green", lw=0.9, ls=(0, (4, 3)),
+                        label="force range of the experiment" if k == 0 else None)
+    if d.reachable_mm is not None:  # a bar along the bottom: the y-interval, not a force region
+        ax1.axvspan(*d.reachable_mm, ymin=0.0, ymax=0.03, color="tab:orange", alpha=0.7, lw=0,
+                    label="reachable static equilibria")
     _domain_lines(ax1, d)
-    f_vals = [d.profile_f_N[inside], [0.0]] + ([d.region_f_N] if d.region_f_N is not None else [])
-    ax1.set_ylim(*_limits(f_vals, pad=0.25))
+    if d.region_f_N is not None:  # zoom on the forces the experiment applies
+        ax1.set_ylim(*_limits([d.region_f_N, [0.0]], pad=0.6))
+    else:
+        ax1.set_ylim(*_limits([d.profile_f_N[inside], [0.0]], pad=0.25))
     ax1.set_xlim(max(y[0], lo - 0.5), min(y[-1], hi + 0.5))
-    ax1.legend(fontsize=8, loc="best")
+    ax1.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax1.set_title("Achievable region and desired profile (Fig. 3)")
     ax1.set_xlabel(_label("displacement y", u.get("y_plant_mm")))
     ax1.set_ylabel(_label("external force f", u.get("profile_f_N")))
@@ -228,7 +242,7 @@ def _verification_figure(d: StoredDesign, path: Path) -> Path:
     ylab = _label("displacement y", u.get("y_dense_mm"))
     fig, axs = plt.subplots(2, 2, figsize=(12, 8), layout="constrained")
     verdict = "passed" if d.verification_passed else "FAILED"
-    fig.suptitle(f"{_design_title(d)}; verification {verdict}")
+    fig.suptitle(_design_title(d, f"; verification {verdict}"), fontsize=10)
 
     ax = axs[0, 0]
     ax.plot(yd, d.lmi24_max_eig_dense, color="tab:blue", lw=1.4, label=f"dense grid ({yd.size} points)")
@@ -254,8 +268,7 @@ def _verification_figure(d: StoredDesign, path: Path) -> Path:
                         vmin=0.0, vmax=max(float(np.abs(d.poles_dense.imag).max()), 1e-9))
     ax.set_yscale("symlog", linthresh=1.0)
     ax.axhline(0.0, color="k", lw=0.9)
-    fig.colorbar(sc, ax=ax, label=_label("|imaginary part|", u.get("poles_dense").replace("1/s", "rad/s")
-                                         if u.get("poles_dense") else None))
+    fig.colorbar(sc, ax=ax, label=_label("|imaginary part|", u.get("poles_dense_imag")))
     ax.set_title(f"Frozen closed-loop poles (15), (18): real parts ({re.shape[1]} per point)")
     ax.set_xlabel(ylab)
     ax.set_ylabel(_label("Re(pole)", u.get("poles_dense")))
@@ -298,13 +311,29 @@ def _metric_text(sim: StoredSimulation, key: str, fmt: str) -> str:
     return ", ".join(parts)
 
 
+def _legend_below(ax, ncol: int = 2) -> None:
+    """Legend under the axes (constrained layout makes room), so it never hides a trace."""
+    ax.legend(fontsize=7.5, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=ncol, frameon=False)
+
+
+def _legend_right(ax) -> None:
+    ax.legend(fontsize=7.5, loc="upper left", bbox_to_anchor=(1.005, 1.0), frameon=False)
+
+
+def _z(k: int, n: int) -> float:
+    """Earlier runs on top: the ideal run (drawn first, usually cleaner) stays visible over the rig run."""
+    return 3.0 + (n - k)
+
+
 def _run_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
     runs = list(sim.runs.items())
+    n = len(runs)
     first = runs[0][1] if runs else None
     un = first.units if first is not None else {}
-    fig, axs = plt.subplots(2, 2, figsize=(13.5, 8.8), layout="constrained")
+    fig, axs = plt.subplots(2, 2, figsize=(14, 10), layout="constrained")
     fig.suptitle(f"{sim.spec_name}: interaction control, {d.profile_kind} profile "
-                 f"(k* = {d.k_star_N_per_mm:g} N/mm, y0* = {d.y0_star_mm:g} mm)")
+                 f"(k* = {d.k_star_N_per_mm:g} N/mm, y0* = {d.y0_star_mm:g} mm); "
+                 + ", ".join(_run_label(m, r, k) for k, (m, r) in enumerate(runs)))
     ax_f, ax_y, ax_e, ax_fy = axs[0, 0], axs[0, 1], axs[1, 0], axs[1, 1]
     for ax in (ax_f, ax_y, ax_e):
         _shade_warmup(ax, sim)
@@ -312,11 +341,11 @@ def _run_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
 
     # (a) reference and measured force
     if first is not None:
-        _plot_t(ax_f, first, "f_ref", color="k", lw=1.2, ls="--", label="reference f_ref", zorder=4)
+        _plot_t(ax_f, first, "f_ref", color="k", lw=1.2, ls="--", label="reference f_ref", zorder=10)
     for k, (mode, run) in enumerate(runs):
         st = _mode_style(mode, k)
-        _plot_t(ax_f, run, "f_meas", color=st["color"], lw=0.8, alpha=0.85,
-                label=f"measured, {_run_label(mode, run, k)}")
+        _plot_t(ax_f, run, "f_meas", color=st["color"], lw=0.8, zorder=_z(k, n),
+                label=f"measured f_meas, {_run_label(mode, run, k)}")
     ax_f.set_title("Reference and measured force")
     ax_f.set_xlabel(tlab)
     ax_f.set_ylabel(_label("force f", un.get("f_ref")))
@@ -324,10 +353,12 @@ def _run_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
     # (b) displacement: true, self-sensed, desired
     for k, (mode, run) in enumerate(runs):
         st = _mode_style(mode, k)
-        _plot_t(ax_y, run, "y", color=st["color"], lw=1.1, label=f"y, {st['label']}")
         if not np.array_equal(run.signals["y_hat"], run.signals["y"]):
-            _plot_t(ax_y, run, "y_hat", color=st["color"], lw=0.6, alpha=0.45, label=f"y_hat (self-sensed), {mode}")
-        _plot_t(ax_y, run, "y_star", color="k" if k == 0 else "0.5", lw=1.0, ls="--", label=f"desired y*, {mode}")
+            _plot_t(ax_y, run, "y_hat", color=st["color"], lw=0.6, alpha=0.3, zorder=2,
+                    label=f"self-sensed y_hat, {mode}")
+        _plot_t(ax_y, run, "y", color=st["color"], lw=1.1, zorder=_z(k, n), label=f"true y, {st['label']}")
+        _plot_t(ax_y, run, "y_star", color="k" if k == 0 else "0.55", lw=1.0, ls="--",
+                zorder=10 if k == 0 else 1, label=f"desired y*, {mode}")
     ax_y.set_title("Displacement: true, self-sensed and desired")
     ax_y.set_xlabel(tlab)
     ax_y.set_ylabel(_label("displacement y", un.get("y")))
@@ -335,14 +366,14 @@ def _run_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
     # (c) interaction error
     for k, (mode, run) in enumerate(runs):
         st = _mode_style(mode, k)
-        _plot_t(ax_e, run, "e_i_true", color=st["color"], lw=0.9, label=_run_label(mode, run, k))
+        _plot_t(ax_e, run, "e_i_true", color=st["color"], lw=0.9, zorder=_z(k, n), label=_run_label(mode, run, k))
     ax_e.axhline(0.0, color="k", lw=0.7)
     rms = _metric_text(sim, "rms_e_i_mm", ".3g")
     ax_e.set_title("Interaction error y - y* (11)" + (f"; RMS [mm]: {rms}" if rms else ""))
     ax_e.set_xlabel(tlab)
     ax_e.set_ylabel(_label("interaction error e_i", un.get("e_i_true")))
 
-    # (d) force-displacement trajectory over the achievable region
+    # (d) force-displacement trajectory over the achievable region (Fig. 3)
     ys = [r.signals["y"] for _, r in runs] + [r.signals["y_star"] for _, r in runs]
     fs = [r.signals["f_dea"] for _, r in runs]
     xlim = _limits(ys, pad=0.15, floor=0.5)
@@ -351,7 +382,7 @@ def _run_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
     for k, (mode, run) in enumerate(runs):
         st = _mode_style(mode, k)
         s = _stride(run.time_s.size)
-        ax_fy.plot(run.signals["y"][s], run.signals["f_dea"][s], color=st["color"], lw=0.8, alpha=0.8,
+        ax_fy.plot(run.signals["y"][s], run.signals["f_dea"][s], color=st["color"], lw=0.8, zorder=_z(k, n),
                    label=_run_label(mode, run, k))
     ax_fy.set_xlim(*xlim)
     ax_fy.set_ylim(*ylim)
@@ -361,14 +392,19 @@ def _run_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
 
     for ax in axs.ravel():
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7.5, loc="best")
+    if any(ax_f.patches):
+        ax_f.patches[0].set_label("warm-up (not in the metrics)")
+    for ax in (ax_f, ax_y, ax_e):
+        _legend_below(ax)
+    _legend_below(ax_fy, ncol=3)
     return _save(fig, path)
 
 
 def _sensing_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
     runs = list(sim.runs.items())
+    n = len(runs)
     un = runs[0][1].units if runs else {}
-    fig, axs = plt.subplots(4, 1, figsize=(12, 11), sharex=True, layout="constrained")
+    fig, axs = plt.subplots(4, 1, figsize=(13, 11), sharex=True, layout="constrained")
     fig.suptitle(f"{sim.spec_name}: self-sensing and voltage")
     for ax in axs:
         _shade_warmup(ax, sim)
@@ -376,9 +412,10 @@ def _sensing_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
     ax = axs[0]
     for k, (mode, run) in enumerate(runs):
         st = _mode_style(mode, k)
-        _plot_t(ax, run, "y", color=st["color"], lw=1.1, label=f"y (true), {st['label']}")
         if not np.array_equal(run.signals["y_hat"], run.signals["y"]):
-            _plot_t(ax, run, "y_hat", color="k", lw=0.6, alpha=0.5, label=f"y_hat (self-sensed), {mode}")
+            _plot_t(ax, run, "y_hat", color=st["color"], lw=0.6, alpha=0.3, zorder=2,
+                    label=f"self-sensed y_hat, {mode}")
+        _plot_t(ax, run, "y", color=st["color"], lw=1.1, zorder=_z(k, n), label=f"true y, {st['label']}")
     ax.set_title("True and self-sensed displacement")
     ax.set_ylabel(_label("displacement", un.get("y")))
 
@@ -387,7 +424,7 @@ def _sensing_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
         st = _mode_style(mode, k)
         err = np.asarray(run.signals["y_hat"], dtype=float) - np.asarray(run.signals["y"], dtype=float)
         t, e = _envelope(run.time_s, err)
-        ax.plot(t, e, color=st["color"], lw=0.7, label=st["label"])
+        ax.plot(t, e, color=st["color"], lw=0.7, zorder=_z(k, n), label=st["label"])
     ax.axhline(0.0, color="k", lw=0.7)
     srms = _metric_text(sim, "sensing_rms_mm", ".3g")
     ax.set_title("Self-sensing error y_hat - y" + (f"; RMS [mm]: {srms}" if srms else ""))
@@ -400,10 +437,10 @@ def _sensing_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
         if ce.size == 0 or not np.isfinite(ce).any() or np.nanmax(np.abs(ce)) == 0:
             continue  # no estimator in this mode (ideal)
         st = _mode_style(mode, k)
-        _plot_t(ax, run, "Ce_hat", color=st["color"], lw=0.8, label=f"Ce_hat (RLS (34)), {mode}")
+        _plot_t(ax, run, "Ce_hat", color=st["color"], lw=0.8, zorder=2, label=f"Ce_hat (RLS (34)), {mode}")
         model = np.interp(run.signals["y"], d.y_plant_mm, d.plant_functions["Ce_nF"])  # stored Ce(y) curve
         t, c = _envelope(run.time_s, model)
-        ax.plot(t, c, color="k", lw=0.9, ls="--", label=f"Ce(y) of the plant at the true y, {mode}")
+        ax.plot(t, c, color="k", lw=1.0, ls="--", zorder=10, label=f"plant Ce(y) at the true y, {mode}")
         drawn = True
     if not drawn:
         ax.text(0.5, 0.5, "no capacitance estimate in these runs", ha="center", va="center", transform=ax.transAxes)
@@ -413,8 +450,8 @@ def _sensing_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
     ax = axs[3]
     for k, (mode, run) in enumerate(runs):
         st = _mode_style(mode, k)
-        _plot_t(ax, run, "v_dea", color=st["color"], lw=0.5, alpha=0.35, label=f"v_dea (at the DEA), {mode}")
-        _plot_t(ax, run, "v_cmd", color=st["color"], lw=1.1, label=f"v_cmd (commanded), {mode}")
+        _plot_t(ax, run, "v_dea", color=st["color"], lw=0.5, alpha=0.35, zorder=2, label=f"v_dea (at the DEA), {mode}")
+        _plot_t(ax, run, "v_cmd", color=st["color"], lw=1.1, zorder=_z(k, n), label=f"v_cmd (commanded), {mode}")
     ax.axhline(d.v_max_kV, color="k", lw=1.0, ls="--", label=f"v_max = {d.v_max_kV:g} kV")
     ax.set_ylim(bottom=min(0.0, ax.get_ylim()[0]), top=1.08 * d.v_max_kV)
     ax.set_title("Voltage")
@@ -422,5 +459,6 @@ def _sensing_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
     ax.set_xlabel(_label("time t", un.get("time_s")))
     for ax in axs:
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7.5, loc="upper right", ncol=2)
+        if ax.get_legend_handles_labels()[0]:
+            _legend_right(ax)
     return _save(fig, path)

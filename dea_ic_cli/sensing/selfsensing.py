@@ -6,22 +6,24 @@ and in :func:`estimate_capacitance`, which the tests call on synthetic signals):
 1. measured v (kV) and i (uA) pass through the same band-pass (``sensing.bandpass_*``), a
    Butterworth of order 2 (one pole pair per edge) as second-order sections, started in its
    steady state for the initial DC level so that the start-up transient satisfies (34) too;
-2. derivative and regressor by the trapezoidal pairing of two successive samples
-   ``z = (v_k - v_k-1)/T``, ``phi = [1e-6 (i_k - i_k-1)/T, (i_k + i_k-1)/2]``: the difference and the
-   mean refer to the same instant t_k - T/2, so no half-sample skew enters the estimate;
+2. the current is measured as its mean over each acquisition period (an integrate-and-dump, i.e.
+   anti-aliased, current channel): i_k = (q_k - q_k-1) / T.  Then (33) gives, exactly for sampled
+   sequences, (v_k - v_k-1)/T = Re (i(t_k) - i(t_k-1))/T + i_k / Ce, whatever the waveform between
+   the samples; the band-pass is linear and time-invariant, so the same relation holds for the
+   filtered sequences.  (Pairing instantaneous current samples with a difference of voltage
+   samples instead biases Ce by some 10 % at a 1 kHz probe behind a 1 kHz amplifier);
 3. RLS with exponential forgetting (:func:`~dea_ic_cli.sensing.rls.rls_update`) on (34) written as
-   dv/dt = Re di/dt + i/Ce, parameters ``theta = [Re (kOhm), 1/Ce (1/nF)]`` (the paper's (34)
-   misprints the first term as Re i). Units: kV, uA, s, so 1 nF = 1 uA s/kV and the factor
-   1e-6 turns kOhm into kV/uA;
-4. the trapezoidal pair is Tustin's map, which warps the frequency: for a sinusoid at the probe
-   frequency w_p, (v_k - v_k-1)/T over (i_k + i_k-1)/2 equals c_w / Ce with
-   c_w = tan(w_p T/2) / (w_p T/2) (1.008 at 1 kHz / 20 kHz); hence Ce_hat = c_w / theta[1];
+   dv/dt = Re di/dt + i/Ce: z = (v_k - v_k-1)/T, regressor phi = [1e-6 (i_k - i_k-1)/T, i_k],
+   parameters ``theta = [Re (kOhm), 1/Ce (1/nF)]`` (the paper's (34) misprints the first term as
+   Re i).  Units: kV, uA, s, so 1 nF = 1 uA s/kV and the factor 1e-6 turns kOhm into kV/uA.  The
+   Re regressor uses the difference of mean currents, which is exact to first order in Re Ce / T;
+   Re is a by-product, only Ce is used;
+4. Ce_hat = 1 / theta[1];
 5. y_hat = Ce^-1(Ce_hat) from a tabulated inverse of the monotonic calibration curve Ce(y).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,12 +56,6 @@ def design_bandpass(low_hz: float, high_hz: float, rate_hz: float) -> BandPass:
     """Butterworth band-pass of order 2 ([low_hz, high_hz] at -3 dB) for sampling rate ``rate_hz``."""
     sos = signal.butter(1, [low_hz, high_hz], btype="bandpass", fs=rate_hz, output="sos")
     return BandPass(sos=np.ascontiguousarray(sos, dtype=float), zi_unit=signal.sosfilt_zi(sos))
-
-
-def tustin_warp(probe_frequency_hz: float, rate_hz: float) -> float:
-    """c_w = tan(w T/2) / (w T/2): gain of the trapezoidal derivative pairing at the probe frequency."""
-    half = math.pi * probe_frequency_hz / rate_hz
-    return math.tan(half) / half
 
 
 @njit(cache=True)
@@ -101,7 +97,7 @@ def sensing_step(sos, zi_v, zi_i, prev, theta, P, v_meas_kV, i_meas_uA, T_s, for
     theta, P : (2,), (2, 2)
         RLS state [Re (kOhm), 1/Ce (1/nF)] and covariance.
     v_meas_kV, i_meas_uA : float
-        Measured voltage and current at this sample.
+        Measured voltage at t_k and mean current over [t_k-1, t_k].
     T_s : float
         Acquisition period.
 
@@ -111,10 +107,10 @@ def sensing_step(sos, zi_v, zi_i, prev, theta, P, v_meas_kV, i_meas_uA, T_s, for
     """
     vb = sos_step(sos, zi_v, v_meas_kV)
     ib = sos_step(sos, zi_i, i_meas_uA)
-    z = (vb - prev[0]) / T_s  # dv/dt at t_k - T/2, (34)
+    z = (vb - prev[0]) / T_s  # dv/dt over the period, (34)
     phi = np.empty(2)
     phi[0] = RE_SCALE_KV_PER_UA_PER_KOHM * (ib - prev[1]) / T_s  # Re di/dt, (34)
-    phi[1] = 0.5 * (ib + prev[1])  # i / Ce, (34)
+    phi[1] = ib  # i / Ce with i the period-mean current, (34)
     prev[0] = vb
     prev[1] = ib
     return rls_update(theta, P, phi, z, forgetting)
@@ -180,14 +176,14 @@ def _estimate_loop(v_kV, i_uA, sos, zi_v, zi_i, theta0, P0, T_s, forgetting):
 
 
 def estimate_capacitance(v_kV: np.ndarray, i_uA: np.ndarray, rate_hz: float, bandpass: BandPass,
-                         probe_frequency_hz: float, forgetting: float, theta0: np.ndarray,
+                         forgetting: float, theta0: np.ndarray,
                          P0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Run the self-sensing estimator (steps 1-4 of the module notes) over recorded v and i.
 
     Parameters
     ----------
     v_kV, i_uA : (n,)
-        Sampled voltage and current at ``rate_hz``.
+        Voltage samples at t_k and mean currents over [t_k-1, t_k], at ``rate_hz``.
     theta0, P0 : (2,), (2, 2)
         Initial [Re (kOhm), 1/Ce (1/nF)] and covariance.
 
@@ -201,6 +197,5 @@ def estimate_capacitance(v_kV: np.ndarray, i_uA: np.ndarray, rate_hz: float, ban
     zi_i = bandpass.zi_unit * i[0]
     th = _estimate_loop(v, i, bandpass.sos, zi_v, zi_i, np.asarray(theta0, float), np.asarray(P0, float),
                         1.0 / rate_hz, forgetting)
-    c_w = tustin_warp(probe_frequency_hz, rate_hz)
     with np.errstate(divide="ignore"):
-        return th[:, 0], c_w / th[:, 1]
+        return th[:, 0], 1.0 / th[:, 1]

@@ -16,6 +16,7 @@ Multirate schedule (all periods are integer multiples of the acquisition period 
           (current limit), output clamped to [0, v_max];
         - RC circuit (33): charge integrated exactly over h (exponential solution for the
           voltage linear in time between the substep ends, Ce and Re frozen at the substep start);
+          the current sample i_k is the mean current (q_k - q_k-1) / T over the period;
         - mechanics (DEA [y, dy/dt, x3] by (3) through the tabulated plant functions, actuator
           tip [s, ds/dt], load cell spring f = k_cell max(0, y - s)) by classical RK4 with the motor
           force and u = mean of v^2 over the substep held.
@@ -57,7 +58,7 @@ P_KP = 13        # N/N
 P_KI = 14        # 1/s
 P_KD = 15        # s
 P_FORGET = 16    # -
-P_CW = 17        # Tustin warp factor of the derivative pairing at the probe frequency
+P_CCELL = 17     # N s/mm, structural damping of the load cell / contact
 P_YLP_A = 18     # exp(-w_y T) of the y_hat low-pass
 P_VF_W = 19      # rad/s, velocity filter bandwidth
 P_VF_A = 20      # exp(-w_v T)
@@ -88,13 +89,22 @@ def _at(tab, k, w, col):
     return tab[k, col] * (1.0 - w) + tab[k + 1, col] * w
 
 
+@njit(cache=True, inline="always")
+def _cell_force(y, yd, s, sd, k_cell, c_cell):
+    """Load-cell force (N): spring-damper while in contact (y > s), and it can only push."""
+    d = y - s
+    if d <= 0.0:
+        return 0.0
+    f = k_cell * d + c_cell * (yd - sd)
+    return f if f > 0.0 else 0.0
+
+
 @njit(cache=True)
-def _rhs(tab_y0, tab_dy, tab, y, yd, x3, s, sd, u, F_m, f_ext, rig, acc, m_a, c_a, k_cell):
+def _rhs(tab_y0, tab_dy, tab, y, yd, x3, s, sd, u, F_m, f_ext, rig, acc, m_a, c_a, k_cell, c_cell):
     """Right-hand side of the truth mechanics; returns (y', y'', x3', s', s'')."""
     k, w = _row(tab_y0, tab_dy, tab.shape[0], y)
     if rig:
-        d = y - s
-        f = k_cell * d if d > 0.0 else 0.0  # load cell pushes only (compressive contact)
+        f = _cell_force(y, yd, s, sd, k_cell, c_cell)
     else:
         f = f_ext
     ydd = (_at(tab, k, w, C_G) + _at(tab, k, w, C_A22) * yd + _at(tab, k, w, C_A23) * x3
@@ -111,7 +121,7 @@ def _rhs(tab_y0, tab_dy, tab, y, yd, x3, s, sd, u, F_m, f_ext, rig, acc, m_a, c_
 def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
                tab_y0, tab_dy, tab, ce0, dce, y_of_ce,
                K, n_i, Ad, Bd_f, Bd_y0, par, f_ref, noise_v, noise_i, noise_f,
-               sos, zi_v, zi_i, x_init, theta0, P0, ctl_init):
+               sos, zi_v, zi_i, x_init, theta0, P0, ctl_init, true_feedback):
     """Run the experiment; see the module notes for the schedule.
 
     Parameters
@@ -145,6 +155,10 @@ def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
         Initial RLS state.
     ctl_init : (4,)
         [x_i1, x_i2, f_meas0, unused].
+    true_feedback : bool
+        Rig mode only: feed the controller the true y and dy/dt instead of the self-sensed ones
+        (sensing still runs and is recorded).  Used to isolate the force loop when measuring its
+        bandwidth; never by ``simulate``.
 
     Returns
     -------
@@ -169,11 +183,11 @@ def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
     c_a = par[P_CA]
     flim = par[P_FLIM]
     k_cell = par[P_KCELL]
+    c_cell = par[P_CCELL]
     kp = par[P_KP]
     ki = par[P_KI]
     kd = par[P_KD]
     lam = par[P_FORGET]
-    c_w = par[P_CW]
     a_y = par[P_YLP_A]
     w_v = par[P_VF_W]
     a_v = par[P_VF_A]
@@ -228,7 +242,7 @@ def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
             theta, P = sensing_step(sos, zi_v, zi_i, prev, theta, P, v_amp + noise_v[k], i_dea + noise_i[k],
                                     T, lam)
             if theta[1] > 0.0:
-                Ce_hat = c_w / theta[1]  # Tustin-warp corrected 1/Ce estimate, (34)
+                Ce_hat = 1.0 / theta[1]  # (34)
                 if Ce_hat < ce_lo:
                     Ce_hat = ce_lo
                 elif Ce_hat > ce_hi:
@@ -238,8 +252,10 @@ def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
             x2_hat = w_v * (y_raw - vf_z)  # filtered derivative s w_v / (s + w_v)
             vf_z = vf_z + (1.0 - a_v) * (y_raw - vf_z)
             y_hat = y_lp
-            d = y - s
-            f_dea = k_cell * d if d > 0.0 else 0.0
+            if true_feedback:
+                y_hat = y
+                x2_hat = yd
+            f_dea = _cell_force(y, yd, s, sd, k_cell, c_cell)
         else:
             y_hat = y
             x2_hat = yd
@@ -333,6 +349,7 @@ def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
         if k >= n_steps or status != STATUS_COMPLETED:
             break
         # ---- plant over [t_k, t_k+1) ---------------------------------------------------------
+        q_tick = q
         for _ in range(n_sub):
             if rig:
                 kk, ww = _row(tab_y0, tab_dy, n_tab, y)
@@ -353,23 +370,24 @@ def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
                 qp0 = Ce * (v0 - sv * tau)
                 qp1 = Ce * (v1 - sv * tau)
                 q = qp1 + (q - qp0) * math.exp(-h / tau)
-                i_dea = (v1 - q / Ce) / Re
                 u_m = (v0 * v0 + v0 * v1 + v1 * v1) / 3.0  # mean of v^2 over the substep
             else:
                 u_m = v_in * v_in
             # classical RK4 on [y, y', x3, s, s']
-            k1 = _rhs(tab_y0, tab_dy, tab, y, yd, x3, s, sd, u_m, F_m, fr, rig, acc, m_a, c_a, k_cell)
+            k1 = _rhs(tab_y0, tab_dy, tab, y, yd, x3, s, sd, u_m, F_m, fr, rig, acc, m_a, c_a, k_cell, c_cell)
             k2 = _rhs(tab_y0, tab_dy, tab, y + 0.5 * h * k1[0], yd + 0.5 * h * k1[1], x3 + 0.5 * h * k1[2],
-                      s + 0.5 * h * k1[3], sd + 0.5 * h * k1[4], u_m, F_m, fr, rig, acc, m_a, c_a, k_cell)
+                      s + 0.5 * h * k1[3], sd + 0.5 * h * k1[4], u_m, F_m, fr, rig, acc, m_a, c_a, k_cell, c_cell)
             k3 = _rhs(tab_y0, tab_dy, tab, y + 0.5 * h * k2[0], yd + 0.5 * h * k2[1], x3 + 0.5 * h * k2[2],
-                      s + 0.5 * h * k2[3], sd + 0.5 * h * k2[4], u_m, F_m, fr, rig, acc, m_a, c_a, k_cell)
+                      s + 0.5 * h * k2[3], sd + 0.5 * h * k2[4], u_m, F_m, fr, rig, acc, m_a, c_a, k_cell, c_cell)
             k4 = _rhs(tab_y0, tab_dy, tab, y + h * k3[0], yd + h * k3[1], x3 + h * k3[2],
-                      s + h * k3[3], sd + h * k3[4], u_m, F_m, fr, rig, acc, m_a, c_a, k_cell)
+                      s + h * k3[3], sd + h * k3[4], u_m, F_m, fr, rig, acc, m_a, c_a, k_cell, c_cell)
             y += h / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
             yd += h / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
             x3 += h / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
             s += h / 6.0 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
             sd += h / 6.0 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+        if rig:
+            i_dea = (q - q_tick) / T  # mean current over the period: the (anti-aliased) measured current
         k += 1
         finite = (math.isfinite(y) and math.isfinite(yd) and math.isfinite(x3) and math.isfinite(s)
                   and math.isfinite(sd) and math.isfinite(xs) and math.isfinite(q))

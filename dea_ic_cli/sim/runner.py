@@ -28,12 +28,13 @@ from ..errors import SpecError
 from ..model.plant import Plant
 from ..model.profiles import Profile
 from ..model.shaping import ShapingFilter
-from ..sensing.selfsensing import RE_SCALE_KV_PER_UA_PER_KOHM, calibration_inverse, design_bandpass, tustin_warp
+from ..sensing.selfsensing import RE_SCALE_KV_PER_UA_PER_KOHM, calibration_inverse, design_bandpass
 from ..spec import ForceSpec, RigSpec, SensingSpec, SimulationSpec
 from . import kernel as kn
 from .forces import force_reference
 from .tables import Y_TABLE_MAX_MM, Y_TABLE_MIN_MM, tabulate
 from .trace import SIGNALS, Metrics, Trace
+
 
 logger = logging.getLogger(__name__)
 
@@ -41,6 +42,11 @@ DOMAIN_TOLERANCE_FRACTION = 0.10
 """A run stops with status 'left_domain' when y leaves the design domain by more than this
 fraction of the domain width (0.4 mm for [0.5, 4.5] mm): beyond it the design guarantees nothing,
 and the table of plant functions and the calibration inverse end shortly after."""
+
+LOAD_CELL_DAMPING_RATIO = 0.1
+"""Damping ratio of the contact mode (load cell between the actuator and the DEA masses): a
+structural loss of the cell and its mounting, assumed.  Without any, the ~500 Hz contact mode is
+undamped, rings at every force change, and the 2 kHz force loop cannot damp it."""
 
 MODES = ("ideal", "rig")
 
@@ -122,6 +128,13 @@ def simulate(plant: Plant, profile: Profile, shaping: ShapingFilter, K, v_max_kV
     from both limits, [u_min, u_max] = [V_p^2, (v_max - V_p)^2], so that the probe (needed by the
     self-sensing) is never clipped; the amplifier input v + probe is clamped to [0, v_max] in any case.
     """
+    return _simulate(plant, profile, shaping, K, v_max_kV, force, sim, sensing, rig, mode, y_domain_mm, base_dir)
+
+
+def _simulate(plant, profile, shaping, K, v_max_kV, force, sim, sensing, rig, mode, y_domain_mm, base_dir=None,
+              true_feedback: bool = False) -> Trace:
+    """:func:`simulate`, plus ``true_feedback`` (rig mode: the controller reads the true y, dy/dt;
+    for measuring the force loop in isolation)."""
     if mode not in MODES:
         raise SpecError(f"simulation.modes: {mode!r} is not one of {', '.join(MODES)}")
     K = np.ascontiguousarray(np.asarray(K, dtype=float).ravel())
@@ -198,9 +211,8 @@ def simulate(plant: Plant, profile: Profile, shaping: ShapingFilter, K, v_max_kV
 
     # -- self-sensing -----------------------------------------------------------------------------
     bp = design_bandpass(sensing.bandpass_low_hz, sensing.bandpass_high_hz, fs)
-    c_w = tustin_warp(sensing.probe_frequency_hz, fs)
     w_p = 2.0 * math.pi * sensing.probe_frequency_hz
-    theta0 = np.array([Re0, c_w / Ce0])
+    theta0 = np.array([Re0, 1.0 / Ce0])
     # RLS started at its stationary covariance for the probe alone, P ~ (1 - lambda) E[phi phi^T]^-1
     I_p = Ce0 * w_p * sensing.probe_amplitude_V * 1e-3  # probe current amplitude, uA
     phi_rms = np.array([RE_SCALE_KV_PER_UA_PER_KOHM * I_p * w_p, I_p]) / math.sqrt(2.0)
@@ -225,11 +237,12 @@ def simulate(plant: Plant, profile: Profile, shaping: ShapingFilter, K, v_max_kV
     par[kn.P_CA] = rig.actuator_damping_N_s_per_m * 1e-3  # N s/m -> N s/mm
     par[kn.P_FLIM] = rig.motor_force_limit_N
     par[kn.P_KCELL] = k_cell
+    m_r_kg = rig.actuator_mass_g * plant.m_kg * 1e-3 / (rig.actuator_mass_g * 1e-3 + plant.m_kg)
+    par[kn.P_CCELL] = 2.0 * LOAD_CELL_DAMPING_RATIO * math.sqrt(k_cell * 1e3 * m_r_kg) * 1e-3  # N s/mm
     par[kn.P_KP] = rig.force_kp
     par[kn.P_KI] = rig.force_ki_per_s
     par[kn.P_KD] = rig.force_kd_s
     par[kn.P_FORGET] = sensing.forgetting
-    par[kn.P_CW] = c_w
     par[kn.P_YLP_A] = math.exp(-2.0 * math.pi * sensing.y_filter_hz * T)
     par[kn.P_VF_W] = 2.0 * math.pi * sensing.velocity_filter_hz
     par[kn.P_VF_A] = math.exp(-2.0 * math.pi * sensing.velocity_filter_hz * T)
@@ -242,7 +255,7 @@ def simulate(plant: Plant, profile: Profile, shaping: ShapingFilter, K, v_max_kV
         rig_mode, n_steps, T, n_sub, ctrl_div, force_div, dec,
         table.y0_mm, table.dy_mm, table.values, cal.Ce0_nF, cal.dCe_nF, cal.y_of_Ce_mm,
         K, profile.n_i, Ad, Bd_f, Bd_y0, par, f_ref, noise_v, noise_i, noise_f,
-        bp.sos, zi_v, zi_i, x_init, theta0, P0, ctl_init)
+        bp.sos, zi_v, zi_i, x_init, theta0, P0, ctl_init, bool(true_feedback))
     wall = time.perf_counter() - t_wall
 
     time_s = np.arange(n_rec) * (dec * T)

@@ -26,7 +26,7 @@ SIGNALS: dict[str, tuple[str, str]] = {
     "u_raw": ("kV^2", "u = -K x_m before saturation (18)"),
     "v_cmd": ("kV", "commanded voltage sqrt(u)"),
     "v_dea": ("kV", "voltage across the DEA (amplifier output incl. probe)"),
-    "i_dea": ("uA", "current into the DEA"),
+    "i_dea": ("uA", "current into the DEA, mean over each acquisition period (0 in ideal mode)"),
     "Ce_hat": ("nF", "RLS estimate of Ce (34)"),
     "Re_hat": ("kOhm", "RLS estimate of Re (34)"),
     "saturated": ("-", "1 where u was clamped to [u_min, u_max] (held between control samples)"),
