@@ -55,26 +55,26 @@ def _sub(cls):
 class ReferencePlantSpec:
     """Physical parameters of the reference actuator (reference-plant.md)."""
 
-    r_in_mm: float = _f(6.25, lo=0, lo_open=True)
-    r_out_mm: float = _f(11.0, lo=0, lo_open=True)
-    z0_um: float = _f(40.0, lo=0, lo_open=True)
-    lambda_p: float = _f(1.0, lo=1.0)
-    C10_MPa: float = _f(0.17, lo=0, lo_open=True)
+    r_in_mm: float = _f(6.25, lo=0, lo_open=True, doc="inner radius of the annular membrane")
+    r_out_mm: float = _f(11.0, lo=0, lo_open=True, doc="outer radius")
+    z0_um: float = _f(40.0, lo=0, lo_open=True, doc="membrane thickness")
+    lambda_p: float = _f(1.0, lo=1.0, doc="pre-stretch")
+    C10_MPa: float = _f(0.17, lo=0, lo_open=True, doc="Yeoh coefficients C_i0")
     C20_MPa: float = _f(0.0)
     C30_MPa: float = _f(0.0)
-    E_v_MPa: float = _f(0.30, lo=0)
-    tau_v_s: float = _f(0.5, lo=0, lo_open=True)
-    c_N_s_per_m: float = _f(0.10, lo=0)
-    eps_r: float = _f(2.8, lo=1.0)
-    xi: float = _f(0.70, lo=0, hi=1, lo_open=True)
-    C_par_pF: float = _f(0.0, lo=0)
-    k_s_N_per_m: float = _f(45.0, lo=0)
-    y_s0_mm: float = _f(8.0)
-    F_n_N: float = _f(0.77, lo=0)
-    delta_n_mm: float = _f(3.5, lo=0, lo_open=True)
-    y_n_mm: float = _f(2.95)
-    m_g: float = _f(2.05, lo=0, lo_open=True)
-    Re0_kohm: float = _f(20.0, lo=0, lo_open=True)
+    E_v_MPa: float = _f(0.30, lo=0, doc="Maxwell branch modulus (viscoelastic state x3)")
+    tau_v_s: float = _f(0.5, lo=0, lo_open=True, doc="Maxwell branch time constant")
+    c_N_s_per_m: float = _f(0.10, lo=0, doc="viscous damping")
+    eps_r: float = _f(2.8, lo=1.0, doc="relative permittivity")
+    xi: float = _f(0.70, lo=0, hi=1, lo_open=True, doc="effective electrode coverage")
+    C_par_pF: float = _f(0.0, lo=0, doc="parallel (parasitic) capacitance")
+    k_s_N_per_m: float = _f(45.0, lo=0, doc="linear bias spring rate")
+    y_s0_mm: float = _f(8.0, doc="linear bias spring free position")
+    F_n_N: float = _f(0.77, lo=0, doc="negative-rate (bistable) spring force scale")
+    delta_n_mm: float = _f(3.5, lo=0, lo_open=True, doc="bistable spring length scale")
+    y_n_mm: float = _f(2.95, doc="bistable spring centre (set by Linear Actuator 1)")
+    m_g: float = _f(2.05, lo=0, lo_open=True, doc="moving mass (spacer), paper Sec. IV-B")
+    Re0_kohm: float = _f(20.0, lo=0, lo_open=True, doc="electrode resistance at y = 0 (Re = Re0 lambda^2)")
 
 
 @dataclass(frozen=True)
@@ -466,5 +466,24 @@ def schema_rows(cls=Spec, prefix: str = ""):
             continue
         m = f.metadata
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        rule = " | ".join(m["choices"]) if m.get("choices") else _allowed(m)
+        rule = "one of " + ", ".join(m["choices"]) if m.get("choices") else _allowed(m)
         yield key, default, rule, m.get("doc", "")
+
+
+def schema_markdown() -> str:
+    """The field tables of ``docs/spec.md`` (between its schema markers), one table per section."""
+    sections: dict[str, list] = {}
+    for key, default, rule, doc in schema_rows():
+        sections.setdefault(key.rsplit(".", 1)[0] if "." in key else "(top level)", []).append((key, default, rule, doc))
+    out = []
+    for sec, items in sections.items():
+        out.append(f"\n### `{sec}`\n\n| key | default | allowed | meaning |\n|---|---|---|---|")
+        for key, default, rule, doc in items:
+            if default is None:
+                d = "(none)"
+            elif isinstance(default, tuple):
+                d = str(list(default))
+            else:
+                d = repr(default) if isinstance(default, str) else str(default)
+            out.append(f"| `{key}` | `{d}` | {rule} | {doc} |")
+    return "\n".join(out).lstrip("\n") + "\n"

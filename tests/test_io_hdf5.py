@@ -194,7 +194,7 @@ def test_traces_readable_with_plain_h5py(designed, simulated, tmp_path):
 
 def test_traces_refuses_a_simulation_of_another_design(designed, simulated, tmp_path):
     ls, d, plant, _ = designed
-    other = write_design(tmp_path / "other.h5", ls, d, plant, "code-1")  # new created_utc -> new bytes hash
+    other = write_design(tmp_path / "other.h5", ls, d, plant, "code-2")  # other bytes -> other hash
     with pytest.raises(StaleResultError, match="re-run simulate"):
         write_traces(tmp_path / "traces.h5", read_design(other), read_simulation(simulated[2]))
     assert not (tmp_path / "traces.h5").exists()

@@ -105,6 +105,34 @@ def _limits(values, pad: float = 0.08, floor: float = 0.0) -> tuple[float, float
     return lo - pad * span, hi + pad * span
 
 
+def _completed(run: StoredRun) -> bool:
+    return run.status in ("completed", "")
+
+
+def _run_limits(runs, names, pad: float = 0.08, floor: float = 0.0) -> tuple[float, float]:
+    """Axis limits from the completed runs only, so that a run that diverged or left the domain
+    (drawn, but clipped) does not squash the others; if none completed, its 2-98 % range."""
+    done = [r for _, r in runs if _completed(r)]
+    if done:
+        return _limits([r.signals[n] for r in done for n in names], pad, floor)
+    vals = np.concatenate([np.asarray(r.signals[n], dtype=float) for _, r in runs for n in names])
+    vals = vals[np.isfinite(vals)]
+    return _limits([np.percentile(vals, [2, 98])] if vals.size else [[-1.0, 1.0]], pad, floor)
+
+
+def _mark_stops(ax, runs) -> None:
+    """A vertical line where an aborted run stopped."""
+    for k, (mode, run) in enumerate(runs):
+        if not _completed(run) and run.time_s.size:
+            ax.axvline(run.time_s[-1], color=_mode_style(mode, k)["color"], lw=1.0, ls=(0, (1, 2)),
+                       label=f"{mode} stopped ({run.status})")
+
+
+def _stop_notes(runs) -> list[str]:
+    return [ln for mode, r in runs if not _completed(r) and r.message
+            for ln in textwrap.wrap(f"{mode}: {r.message}", TITLE_WRAP_CHARS)]
+
+
 def _static_region(ax, d: StoredDesign, y_range: tuple[float, float] | None = None) -> None:
     """Achievable region between the 0 V and v_max static curves (Fig. 3) and the desired profile."""
     y = d.y_plant_mm
@@ -331,9 +359,9 @@ def _run_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
     first = runs[0][1] if runs else None
     un = first.units if first is not None else {}
     fig, axs = plt.subplots(2, 2, figsize=(14, 10), layout="constrained")
-    fig.suptitle(f"{sim.spec_name}: interaction control, {d.profile_kind} profile "
-                 f"(k* = {d.k_star_N_per_mm:g} N/mm, y0* = {d.y0_star_mm:g} mm); "
-                 + ", ".join(_run_label(m, r, k) for k, (m, r) in enumerate(runs)))
+    head = (f"{sim.spec_name}: interaction control, {d.profile_kind} profile (k* = {d.k_star_N_per_mm:g} N/mm, "
+            f"y0* = {d.y0_star_mm:g} mm); " + ", ".join(_run_label(m, r, k) for k, (m, r) in enumerate(runs)))
+    fig.suptitle("\n".join([head] + _stop_notes(runs)), fontsize=10)
     ax_f, ax_y, ax_e, ax_fy = axs[0, 0], axs[0, 1], axs[1, 0], axs[1, 1]
     for ax in (ax_f, ax_y, ax_e):
         _shade_warmup(ax, sim)
@@ -346,6 +374,7 @@ def _run_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
         st = _mode_style(mode, k)
         _plot_t(ax_f, run, "f_meas", color=st["color"], lw=0.8, zorder=_z(k, n),
                 label=f"measured f_meas, {_run_label(mode, run, k)}")
+    ax_f.set_ylim(*_run_limits(runs, ("f_ref", "f_meas")))
     ax_f.set_title("Reference and measured force")
     ax_f.set_xlabel(tlab)
     ax_f.set_ylabel(_label("force f", un.get("f_ref")))
@@ -359,6 +388,7 @@ def _run_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
         _plot_t(ax_y, run, "y", color=st["color"], lw=1.1, zorder=_z(k, n), label=f"true y, {st['label']}")
         _plot_t(ax_y, run, "y_star", color="k" if k == 0 else "0.55", lw=1.0, ls="--",
                 zorder=10 if k == 0 else 1, label=f"desired y*, {mode}")
+    ax_y.set_ylim(*_run_limits(runs, ("y", "y_hat", "y_star")))
     ax_y.set_title("Displacement: true, self-sensed and desired")
     ax_y.set_xlabel(tlab)
     ax_y.set_ylabel(_label("displacement y", un.get("y")))
@@ -368,16 +398,15 @@ def _run_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
         st = _mode_style(mode, k)
         _plot_t(ax_e, run, "e_i_true", color=st["color"], lw=0.9, zorder=_z(k, n), label=_run_label(mode, run, k))
     ax_e.axhline(0.0, color="k", lw=0.7)
+    ax_e.set_ylim(*_run_limits(runs, ("e_i_true",)))
     rms = _metric_text(sim, "rms_e_i_mm", ".3g")
     ax_e.set_title("Interaction error y - y* (11)" + (f"; RMS [mm]: {rms}" if rms else ""))
     ax_e.set_xlabel(tlab)
     ax_e.set_ylabel(_label("interaction error e_i", un.get("e_i_true")))
 
     # (d) force-displacement trajectory over the achievable region (Fig. 3)
-    ys = [r.signals["y"] for _, r in runs] + [r.signals["y_star"] for _, r in runs]
-    fs = [r.signals["f_dea"] for _, r in runs]
-    xlim = _limits(ys, pad=0.15, floor=0.5)
-    ylim = _limits(fs, pad=0.15, floor=0.005)
+    xlim = _run_limits(runs, ("y", "y_star"), pad=0.15, floor=0.5)
+    ylim = _run_limits(runs, ("f_dea",), pad=0.15, floor=0.005)
     _static_region(ax_fy, d, (xlim[0] - 0.5, xlim[1] + 0.5))
     for k, (mode, run) in enumerate(runs):
         st = _mode_style(mode, k)
@@ -395,6 +424,8 @@ def _run_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
     if any(ax_f.patches):
         ax_f.patches[0].set_label("warm-up (not in the metrics)")
     for ax in (ax_f, ax_y, ax_e):
+        _mark_stops(ax, runs)
+    for ax in (ax_f, ax_y, ax_e):
         _legend_below(ax)
     _legend_below(ax_fy, ncol=3)
     return _save(fig, path)
@@ -405,7 +436,7 @@ def _sensing_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
     n = len(runs)
     un = runs[0][1].units if runs else {}
     fig, axs = plt.subplots(4, 1, figsize=(13, 11), sharex=True, layout="constrained")
-    fig.suptitle(f"{sim.spec_name}: self-sensing and voltage")
+    fig.suptitle("\n".join([f"{sim.spec_name}: self-sensing and voltage"] + _stop_notes(runs)), fontsize=10)
     for ax in axs:
         _shade_warmup(ax, sim)
 
@@ -416,6 +447,7 @@ def _sensing_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
             _plot_t(ax, run, "y_hat", color=st["color"], lw=0.6, alpha=0.3, zorder=2,
                     label=f"self-sensed y_hat, {mode}")
         _plot_t(ax, run, "y", color=st["color"], lw=1.1, zorder=_z(k, n), label=f"true y, {st['label']}")
+    ax.set_ylim(*_run_limits(runs, ("y", "y_hat")))
     ax.set_title("True and self-sensed displacement")
     ax.set_ylabel(_label("displacement", un.get("y")))
 
@@ -426,6 +458,9 @@ def _sensing_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
         t, e = _envelope(run.time_s, err)
         ax.plot(t, e, color=st["color"], lw=0.7, zorder=_z(k, n), label=st["label"])
     ax.axhline(0.0, color="k", lw=0.7)
+    done = [r for _, r in runs if _completed(r)] or [r for _, r in runs]
+    ax.set_ylim(*_limits([np.nan_to_num(np.asarray(r.signals["y_hat"], float) - r.signals["y"]) for r in done],
+                         floor=1e-3))
     srms = _metric_text(sim, "sensing_rms_mm", ".3g")
     ax.set_title("Self-sensing error y_hat - y" + (f"; RMS [mm]: {srms}" if srms else ""))
     ax.set_ylabel(_label("sensing error", un.get("y_hat")))
@@ -458,6 +493,7 @@ def _sensing_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
     ax.set_ylabel(_label("voltage", un.get("v_cmd")))
     ax.set_xlabel(_label("time t", un.get("time_s")))
     for ax in axs:
+        _mark_stops(ax, runs)
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             _legend_right(ax)
