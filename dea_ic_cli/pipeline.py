@@ -156,11 +156,13 @@ def report_step(exp: Experiment, force: bool = False) -> ReportOutcome:
         raise UsageError(f"{exp.name}: design figures written to {exp.figures_dir}, but there is no simulation.h5: "
                          f"run 'dea-ic simulate' first for the traces and the run figures")
     ss = read_simulation(exp.simulation_path)
-    if ss.design_sha256 != sd.file_sha256:
+    if ss.design_sha256 != sd.file_sha256 or ss.spec_sha256 != sd.spec_sha256:
         msg = f"{exp.name}: the design changed after its simulation (simulation.h5 was run against another design.h5)"
+        if ss.design_sha256 == sd.file_sha256:
+            msg = f"{exp.name}: the simulation was run with a different spec than its design (simulate --force)"
         if not force:
             raise StaleResultError(f"{msg}: rerun 'dea-ic simulate', or pass --force")
         notes.append(msg + "; continuing because of --force")
     paths += list(simulation_figures(sd, ss, exp.figures_dir))
-    paths.append(write_traces(exp.traces_path, sd, ss))
+    paths.append(write_traces(exp.traces_path, sd, ss, allow_stale=force))
     return ReportOutcome(exp, [Path(p) for p in paths], notes)

@@ -203,8 +203,9 @@ class RigSpec:
     motor_force_limit_N: float = _f(2.0, lo=0, lo_open=True)
     load_cell_stiffness_N_per_mm: float = _f(20.0, lo=0, lo_open=True)
     load_cell_noise_mN: float = _f(0.3, lo=0)
-    force_kp: float = _f(2.0, lo=0, doc="PID on load-cell force: motor N per N of error")
-    force_ki_per_s: float = _f(600.0, lo=0)
+    force_kp: float = _f(10.0, lo=0, doc="PID on load-cell force: motor N per N of error (plus the reference as feedforward); "
+                                        "10 and ki 4000/s give a ~50 Hz closed force loop (benchmarks/bench_sim.py)")
+    force_ki_per_s: float = _f(4000.0, lo=0)
     force_kd_s: float = _f(0.0, lo=0)
     anti_windup_per_s: float = _f(200.0, lo=0, doc="back-calculation gain on the shaping-filter state")
 

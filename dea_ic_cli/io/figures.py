@@ -111,11 +111,18 @@ def _completed(run: StoredRun) -> bool:
 
 def _run_limits(runs, names, pad: float = 0.08, floor: float = 0.0) -> tuple[float, float]:
     """Axis limits from the completed runs only, so that a run that diverged or left the domain
-    (drawn, but clipped) does not squash the others; if none completed, its 2-98 % range."""
+    (drawn, but clipped) does not squash the others; if none completed, the 2-98 % range.
+
+    ``names`` holds signal names or functions of a StoredRun returning an array."""
+    def get(r, n):
+        return np.asarray(n(r) if callable(n) else r.signals[n], dtype=float)
+
     done = [r for _, r in runs if _completed(r)]
     if done:
-        return _limits([r.signals[n] for r in done for n in names], pad, floor)
-    vals = np.concatenate([np.asarray(r.signals[n], dtype=float) for _, r in runs for n in names])
+        return _limits([get(r, n) for r in done for n in names], pad, floor)
+    if not runs:
+        return -1.0, 1.0
+    vals = np.concatenate([get(r, n) for _, r in runs for n in names])
     vals = vals[np.isfinite(vals)]
     return _limits([np.percentile(vals, [2, 98])] if vals.size else [[-1.0, 1.0]], pad, floor)
 
@@ -431,6 +438,15 @@ def _run_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
     return _save(fig, path)
 
 
+def _sensing_error(run: StoredRun) -> np.ndarray:
+    return np.asarray(run.signals["y_hat"], dtype=float) - np.asarray(run.signals["y"], dtype=float)
+
+
+def _has_estimate(run: StoredRun, name: str) -> bool:
+    x = np.asarray(run.signals.get(name, np.zeros(0)), dtype=float)
+    return bool(x.size and np.isfinite(x).any() and np.nanmax(np.abs(x)) > 0)
+
+
 def _sensing_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
     runs = list(sim.runs.items())
     n = len(runs)
@@ -454,30 +470,30 @@ def _sensing_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
     ax = axs[1]
     for k, (mode, run) in enumerate(runs):
         st = _mode_style(mode, k)
-        err = np.asarray(run.signals["y_hat"], dtype=float) - np.asarray(run.signals["y"], dtype=float)
-        t, e = _envelope(run.time_s, err)
+        t, e = _envelope(run.time_s, _sensing_error(run))
         ax.plot(t, e, color=st["color"], lw=0.7, zorder=_z(k, n), label=st["label"])
     ax.axhline(0.0, color="k", lw=0.7)
-    done = [r for _, r in runs if _completed(r)] or [r for _, r in runs]
-    ax.set_ylim(*_limits([np.nan_to_num(np.asarray(r.signals["y_hat"], float) - r.signals["y"]) for r in done],
-                         floor=1e-3))
+    sensed = [(m, r) for m, r in runs if not np.array_equal(r.signals["y_hat"], r.signals["y"])]
+    ax.set_ylim(*_run_limits(sensed, (_sensing_error,), floor=1e-3))
     srms = _metric_text(sim, "sensing_rms_mm", ".3g")
     ax.set_title("Self-sensing error y_hat - y" + (f"; RMS [mm]: {srms}" if srms else ""))
     ax.set_ylabel(_label("sensing error", un.get("y_hat")))
 
     ax = axs[2]
-    drawn = False
+    estimated = [(m, r) for m, r in runs if _has_estimate(r, "Ce_hat")]
+    if any(mr in sensed for mr in estimated):  # ideal mode's Ce_hat, if any, is the model itself
+        estimated = [mr for mr in estimated if mr in sensed]
     for k, (mode, run) in enumerate(runs):
-        ce = np.asarray(run.signals.get("Ce_hat", np.zeros(0)), dtype=float)
-        if ce.size == 0 or not np.isfinite(ce).any() or np.nanmax(np.abs(ce)) == 0:
-            continue  # no estimator in this mode (ideal)
+        if (mode, run) not in estimated:
+            continue
         st = _mode_style(mode, k)
         _plot_t(ax, run, "Ce_hat", color=st["color"], lw=0.8, zorder=2, label=f"Ce_hat (RLS (34)), {mode}")
         model = np.interp(run.signals["y"], d.y_plant_mm, d.plant_functions["Ce_nF"])  # stored Ce(y) curve
         t, c = _envelope(run.time_s, model)
         ax.plot(t, c, color="k", lw=1.0, ls="--", zorder=10, label=f"plant Ce(y) at the true y, {mode}")
-        drawn = True
-    if not drawn:
+    if estimated:
+        ax.set_ylim(*_run_limits(estimated, ("Ce_hat",)))
+    else:
         ax.text(0.5, 0.5, "no capacitance estimate in these runs", ha="center", va="center", transform=ax.transAxes)
     ax.set_title("Estimated capacitance")
     ax.set_ylabel(_label("capacitance", un.get("Ce_hat", d.units.get("Ce_nF"))))

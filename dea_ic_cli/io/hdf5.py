@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Any, Iterator
 import h5py
 import numpy as np
 
+from ..design.conditions import Normalisation  # pure NumPy (no solver)
 from ..errors import ResultFileError, StaleResultError
 from ..model.build import profile_from_spec
 from ..model.plant import Plant
@@ -283,10 +284,8 @@ class StoredDesign:
         """Design domain [y_min, y_max] (mm): the ends of the design grid."""
         return float(self.y_grid_mm[0]), float(self.y_grid_mm[-1])
 
-    def normalisation(self):
+    def normalisation(self) -> Normalisation:
         """The stored normalised coordinates as a :class:`~dea_ic_cli.design.conditions.Normalisation`."""
-        from ..design.conditions import Normalisation  # pure NumPy module; no solver
-
         return Normalisation(self.norm_t, self.f_ref_N, self.u_ref_kV2, self.omega_ref_rad_per_s,
                              self.time_scale_rad_per_s, self.norm_d)
 
@@ -833,7 +832,7 @@ def _write_run(parent: h5py.Group, mode: str, time_s: np.ndarray, signals: dict[
                units: dict[str, str], descriptions: dict[str, str], run_attrs: dict[str, Any],
                metrics: dict[str, Any] | None, settling_times_s) -> None:
     """One run group: time_s, one compressed dataset per signal, run attributes, metrics."""
-    g = parent.create_group(mode)
+    g = parent.create_group(mode, track_order=True)  # signals listed in SIGNALS order, not alphabetically
     g.attrs["mode"] = mode
     for k, v in run_attrs.items():
         g.attrs[k] = v
@@ -940,7 +939,8 @@ def read_simulation(path: str | Path) -> StoredSimulation:
 # ---------------------------------------------------------------------------------------------
 # traces.h5: the self-contained deliverable
 # ---------------------------------------------------------------------------------------------
-def write_traces(path: str | Path, stored_design: StoredDesign, stored_sim: StoredSimulation) -> Path:
+def write_traces(path: str | Path, stored_design: StoredDesign, stored_sim: StoredSimulation,
+                 allow_stale: bool = False) -> Path:
     """Write the self-contained ``traces.h5`` from the stored design and simulation.
 
     Nothing is recomputed: the design summary, the verification table and the traces are
@@ -950,18 +950,23 @@ def write_traces(path: str | Path, stored_design: StoredDesign, stored_sim: Stor
     Raises
     ------
     StaleResultError
-        The simulation belongs to another spec or was run against another design.h5.
+        The simulation belongs to another spec or was run against another design.h5, unless
+        ``allow_stale`` (then the root attribute ``stale_chain`` says what does not match).
     """
     path = Path(path)
     d, s = stored_design, stored_sim
+    stale = []
     if d.spec_sha256 != s.spec_sha256:
-        raise StaleResultError(f"{s.path}: simulated for spec {s.spec_sha256[:12]}, but {d.path} belongs to spec "
-                               f"{d.spec_sha256[:12]}; re-run simulate")
+        stale.append(f"{s.path}: simulated for spec {s.spec_sha256[:12]}, but {d.path} belongs to spec "
+                     f"{d.spec_sha256[:12]}; re-run simulate")
     if d.file_sha256 != s.design_sha256:
-        raise StaleResultError(f"{s.path}: run against design {s.design_sha256[:12]}, but {d.path} is "
-                               f"{d.file_sha256[:12]}; re-run simulate")
+        stale.append(f"{s.path}: run against design {s.design_sha256[:12]}, but {d.path} is "
+                     f"{d.file_sha256[:12]}; re-run simulate")
+    if stale and not allow_stale:
+        raise StaleResultError(stale[0])
     with atomic_output(path) as tmp, h5py.File(tmp, "w") as h5:
         _provenance(h5, FORMAT_TRACES, s.spec_sha256, s.spec_name, s.code_version)
+        h5.attrs["stale_chain"] = "; ".join(stale)
         h5.attrs["design_sha256"] = s.design_sha256
         h5.attrs["design_created_utc"] = d.created_utc
         h5.attrs["simulation_created_utc"] = s.created_utc

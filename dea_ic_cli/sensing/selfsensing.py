@@ -13,11 +13,13 @@ and in :func:`estimate_capacitance`, which the tests call on synthetic signals):
    filtered sequences.  (Pairing instantaneous current samples with a difference of voltage
    samples instead biases Ce by some 10 % at a 1 kHz probe behind a 1 kHz amplifier);
 3. RLS with exponential forgetting (:func:`~dea_ic_cli.sensing.rls.rls_update`) on (34) written as
-   dv/dt = Re di/dt + i/Ce: z = (v_k - v_k-1)/T, regressor phi = [1e-6 (i_k - i_k-1)/T, i_k],
-   parameters ``theta = [Re (kOhm), 1/Ce (1/nF)]`` (the paper's (34) misprints the first term as
-   Re i).  Units: kV, uA, s, so 1 nF = 1 uA s/kV and the factor 1e-6 turns kOhm into kV/uA.  The
-   Re regressor uses the difference of mean currents, which is exact to first order in Re Ce / T;
-   Re is a by-product, only Ce is used;
+   dv/dt = Re di/dt + i/Ce, parameters ``theta = [Re (kOhm), 1/Ce (1/nF)]`` (the paper's (34)
+   misprints the first term as Re i).  Units: kV, uA, s, so 1 nF = 1 uA s/kV and the factor
+   1e-6 turns kOhm into kV/uA.  The instantaneous currents of the Re term are taken as means of
+   neighbouring period-mean currents, i(t_k) ~ (i_k + i_k+1)/2, which costs one sample of latency:
+   the update made at sample k+1 uses z = (v_k - v_k-1)/T and phi = [1e-6 (i_k+1 - i_k-1)/(2T), i_k].
+   (Using (i_k - i_k-1)/T instead shifts the Re regressor by half a sample, which leaks into 1/Ce:
+   a 0.35 % bias of Ce at a 1 kHz probe.)
 4. Ce_hat = 1 / theta[1];
 5. y_hat = Ce^-1(Ce_hat) from a tabulated inverse of the monotonic calibration curve Ce(y).
 """
@@ -86,14 +88,14 @@ def interp_uniform(x0, dx, table, x):
 
 @njit(cache=True)
 def sensing_step(sos, zi_v, zi_i, prev, theta, P, v_meas_kV, i_meas_uA, T_s, forgetting):
-    """Band-pass, trapezoidal derivative pairing and RLS update for one acquisition sample.
+    """Band-pass, derivative pairing and RLS update for one acquisition sample.
 
     Parameters
     ----------
     sos : (n_sections, 6)
         Band-pass sections; ``zi_v``, ``zi_i`` are the filter states of v and i (updated in place).
-    prev : (2,)
-        Previous band-passed [v, i] (updated in place).
+    prev : (4,)
+        Band-passed [v_k-1, v_k-2, i_k-1, i_k-2] (updated in place; zeros at the start).
     theta, P : (2,), (2, 2)
         RLS state [Re (kOhm), 1/Ce (1/nF)] and covariance.
     v_meas_kV, i_meas_uA : float
@@ -103,16 +105,18 @@ def sensing_step(sos, zi_v, zi_i, prev, theta, P, v_meas_kV, i_meas_uA, T_s, for
 
     Returns
     -------
-    theta, P : new RLS state.
+    theta, P : new RLS state (the regression of the previous period, see the module notes).
     """
     vb = sos_step(sos, zi_v, v_meas_kV)
     ib = sos_step(sos, zi_i, i_meas_uA)
-    z = (vb - prev[0]) / T_s  # dv/dt over the period, (34)
+    z = (prev[0] - prev[1]) / T_s  # dv/dt over the previous period, (34)
     phi = np.empty(2)
-    phi[0] = RE_SCALE_KV_PER_UA_PER_KOHM * (ib - prev[1]) / T_s  # Re di/dt, (34)
-    phi[1] = ib  # i / Ce with i the period-mean current, (34)
+    phi[0] = RE_SCALE_KV_PER_UA_PER_KOHM * (ib - prev[3]) / (2.0 * T_s)  # Re di/dt, (34)
+    phi[1] = prev[2]  # i / Ce with i the period-mean current, (34)
+    prev[1] = prev[0]
     prev[0] = vb
-    prev[1] = ib
+    prev[3] = prev[2]
+    prev[2] = ib
     return rls_update(theta, P, phi, z, forgetting)
 
 
@@ -163,9 +167,7 @@ def calibration_inverse(y_mm: np.ndarray, Ce_nF: np.ndarray, n: int = 4096) -> C
 def _estimate_loop(v_kV, i_uA, sos, zi_v, zi_i, theta0, P0, T_s, forgetting):
     n = v_kV.shape[0]
     out = np.empty((n, 2))
-    prev = np.empty(2)
-    prev[0] = sos_step(sos, zi_v.copy(), v_kV[0])  # steady state: filtered output of the first sample
-    prev[1] = sos_step(sos, zi_i.copy(), i_uA[0])
+    prev = np.zeros(4)  # filters start in their steady state, whose output is 0 (no DC gain)
     theta = theta0.copy()
     P = P0.copy()
     for k in range(n):

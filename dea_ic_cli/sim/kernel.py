@@ -157,7 +157,7 @@ def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
         [x_i1, x_i2, f_meas0, unused].
     true_feedback : bool
         Rig mode only: feed the controller the true y and dy/dt instead of the self-sensed ones
-        (sensing still runs and is recorded).  Used to isolate the force loop when measuring its
+        (sensing still runs and y_hat, x2_hat are recorded).  Used to isolate the force loop when measuring its
         bandwidth; never by ``simulate``.
 
     Returns
@@ -216,7 +216,7 @@ def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
     i_dea = 0.0
     theta = theta0.copy()
     P = P0.copy()
-    prev = np.zeros(2)
+    prev = np.zeros(4)
     y_lp = y
     vf_z = y
     y_hat = y
@@ -252,9 +252,6 @@ def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
             x2_hat = w_v * (y_raw - vf_z)  # filtered derivative s w_v / (s + w_v)
             vf_z = vf_z + (1.0 - a_v) * (y_raw - vf_z)
             y_hat = y_lp
-            if true_feedback:
-                y_hat = y
-                x2_hat = yd
             f_dea = _cell_force(y, yd, s, sd, k_cell, c_cell)
         else:
             y_hat = y
@@ -276,12 +273,16 @@ def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
             f_meas = fr
         # ---- interaction controller (5 kHz) ------------------------------------------------
         if k % ctrl_div == 0:
+            if rig and true_feedback:
+                y_c, v_c = y, yd
+            else:
+                y_c, v_c = y_hat, x2_hat
             if n_i > 0:
                 y_star = xi1  # (10): y* = C_i x_i
             else:
-                y_star = y0s - f_meas * interp_uniform(tab_y0, tab_dy, tab[:, C_INVK], y_hat)  # (9)
-            e_i = y_hat - y_star  # (11)
-            u_raw = -K[0] * xs - K[n_m - 2] * y_hat - K[n_m - 1] * x2_hat  # (18)
+                y_star = y0s - f_meas * interp_uniform(tab_y0, tab_dy, tab[:, C_INVK], y_c)  # (9)
+            e_i = y_c - y_star  # (11)
+            u_raw = -K[0] * xs - K[n_m - 2] * y_c - K[n_m - 1] * v_c  # (18)
             if n_i > 0:
                 u_raw -= K[1] * xi1 + K[2] * xi2
             u = min(max(u_raw, ulo), uhi)

@@ -300,7 +300,7 @@ SETTLING_BAND_FLOOR_MM = 0.02
 (0.3 mN through a soft k* = 0.013 N/mm is 0.023 mm), so that small steps can settle at all."""
 
 SETTLING_SMOOTH_S = 0.005
-"""e_i_true is averaged over this window (s) before the band test, to ignore sample noise."""
+"""|e_i_true| is averaged over this trailing window (s) before the band test, to ignore sample noise."""
 
 
 def compute_metrics(trace: Trace, profile: Profile, y_domain_mm: tuple[float, float], warmup_s: float) -> Metrics:
@@ -323,9 +323,9 @@ def compute_metrics(trace: Trace, profile: Profile, y_domain_mm: tuple[float, fl
     -----
     The interaction error is ``e_i_true``: the true displacement against the desired profile (8)
     evaluated with the force actually on the DEA.  Settling after each step of f_ref (see
-    ``STEP_DETECT_FRACTION``): the time from the step until |e_i_true| (moving average over
+    ``STEP_DETECT_FRACTION``): the time from the step until |e_i_true| (trailing mean over
     ``SETTLING_SMOOTH_S``) enters the band and stays in it until the next step; nan if it never
-    does.  Steps before the warm-up are ignored.
+    does.  Steps before the warm-up are ignored.  ``settling_band_mm`` reports the widest band used.
     """
     t = trace.time_s
     sig = trace.signals
@@ -352,7 +352,10 @@ def compute_metrics(trace: Trace, profile: Profile, y_domain_mm: tuple[float, fl
         steps = np.nonzero(jumps > STEP_DETECT_FRACTION * span)[0] + 1 if span > 0 else np.array([], int)
         steps = steps[t[steps] >= warmup_s]
         n_avg = max(1, int(round(SETTLING_SMOOTH_S / dt)))
-        e_s = np.convolve(np.abs(e), np.ones(n_avg) / n_avg, mode="same")
+        c = np.concatenate([[0.0], np.cumsum(np.abs(e))])
+        idx = np.arange(t.size)
+        lo = np.maximum(idx + 1 - n_avg, 0)
+        e_s = (c[idx + 1] - c[lo]) / (idx + 1 - lo)  # trailing (causal) mean, never sees the next step
         k0 = profile.k_star(np.array([profile.y0_star_mm]))[0]
         bands = []
         for n, i0 in enumerate(steps):
