@@ -7,7 +7,7 @@ OUT    ?= results
 SPEC   ?= specs/fig8a.yaml
 JOBS   ?= $(shell nproc 2>/dev/null || echo 2)
 
-.PHONY: help setup demo test bench all clean
+.PHONY: help setup demo test bench all docs clean
 
 help:  ## list the targets
 	@grep -E '^[a-z]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | expand -t 10
@@ -34,6 +34,9 @@ bench: $(STAMP)  ## design and simulation benchmarks -> benchmarks/out/
 
 all: $(STAMP)  ## design -> simulate -> report every spec in specs/ (skips up-to-date results)
 	$(BIN)/dea-ic batch specs --out $(OUT) --jobs $(JOBS)
+
+docs: $(STAMP)  ## regenerate the key tables of docs/spec.md from the spec dataclasses
+	$(BIN)/python docs/build_spec_doc.py
 
 clean:  ## remove generated results and benchmark outputs (not the venv)
 	rm -rf $(OUT) benchmarks/out

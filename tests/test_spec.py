@@ -101,3 +101,15 @@ def test_weight_matrix_rules():
 def test_missing_spec_file(tmp_path):
     with pytest.raises(SpecError, match=r"no such spec file"):
         load_spec(tmp_path / "nope.yaml")
+
+
+def test_docs_list_every_key_with_its_default():
+    """docs/spec.md's tables are generated from the dataclasses; this fails when they drift."""
+    import importlib.util
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("build_spec_doc", root / "docs" / "build_spec_doc.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    text = (root / "docs" / "spec.md").read_text()
+    assert mod.render(text) == text, "docs/spec.md is out of date: run `make docs`"

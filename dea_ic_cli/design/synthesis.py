@@ -187,7 +187,11 @@ def design_from_spec(loaded: LoadedSpec) -> Design:
     lam, margin, v_max = spec.design.lambda_, spec.design.lmi_margin, spec.v_max_kV
 
     warnings: list[str] = []
-    scan = (min(0.05, spec.design.y_min_mm), max(6.0, spec.design.y_max_mm))
+    # the physical model holds for any y > 0; an identified polynomial only where it was fitted
+    if plant.kind == "identified":
+        scan = (spec.design.y_min_mm, spec.design.y_max_mm)
+    else:
+        scan = (min(0.05, spec.design.y_min_mm), max(6.0, spec.design.y_max_mm))
     f_range = (spec.design.f_min_N, spec.design.f_max_N)
     if None in f_range:
         nom = nominal_force_range(spec.force)
