@@ -113,7 +113,8 @@ def simulate_step(exp: Experiment, out: Path, modes: list[str] | None = None, fo
         tr = simulate(plant, profile, shaping, sd.K, spec.v_max_kV, spec.force, spec.simulation, spec.sensing,
                       spec.rig, mode, sd.y_domain_mm, base_dir=base_dir)
         traces[mode] = tr
-        metrics[mode] = compute_metrics(tr, profile, sd.y_domain_mm, spec.simulation.warmup_s)
+        noise = spec.rig.load_cell_noise_mN * 1e-3 if mode == "rig" else 0.0
+        metrics[mode] = compute_metrics(tr, profile, sd.y_domain_mm, spec.simulation.warmup_s, noise)
         outcome.statuses[mode] = (tr.status, tr.message, tr.wall_s, float(tr.time_s[-1]) if tr.time_s.size else 0.0)
     write_simulation(exp.simulation_path, loaded, sd.file_sha256, traces, metrics, code_version())
     outcome.metrics = metrics

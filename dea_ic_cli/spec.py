@@ -188,8 +188,12 @@ class SensingSpec:
     forgetting: float = _f(0.995, lo=0.5, hi=1.0)
     bandpass_low_hz: float = _f(500.0, lo=0, lo_open=True)
     bandpass_high_hz: float = _f(2000.0, lo=0, lo_open=True)
-    y_filter_hz: float = _f(200.0, lo=0, lo_open=True, doc="low-pass on y_hat before the controller")
-    velocity_filter_hz: float = _f(100.0, lo=0, lo_open=True, doc="bandwidth of the filtered derivative of y_hat")
+    velocity_estimator: str = _f("observer", choices=("observer", "derivative"),
+                                 doc="observer: model-based (3) driven by u and the measured force, corrected by y_raw; "
+                                     "derivative: low-pass y and filtered derivative")
+    observer_hz: float = _f(50.0, lo=0, lo_open=True, doc="observer: bandwidth of the correction by y_raw")
+    y_filter_hz: float = _f(200.0, lo=0, lo_open=True, doc="derivative: low-pass on y_raw before the controller")
+    velocity_filter_hz: float = _f(100.0, lo=0, lo_open=True, doc="derivative: bandwidth of the filtered derivative")
 
 
 @dataclass(frozen=True)
@@ -199,13 +203,13 @@ class RigSpec:
     amplifier_bandwidth_hz: float = _f(1000.0, lo=0, lo_open=True)
     amplifier_current_limit_mA: float = _f(2.0, lo=0, lo_open=True)
     actuator_mass_g: float = _f(30.0, lo=0, lo_open=True)
-    actuator_damping_N_s_per_m: float = _f(2.0, lo=0)
+    actuator_damping_N_s_per_m: float = _f(10.0, lo=0, doc="viscous damping of Linear Actuator 2 (its drive)")
     motor_force_limit_N: float = _f(2.0, lo=0, lo_open=True)
     load_cell_stiffness_N_per_mm: float = _f(20.0, lo=0, lo_open=True)
     load_cell_noise_mN: float = _f(0.3, lo=0)
-    force_kp: float = _f(10.0, lo=0, doc="PID on load-cell force: motor N per N of error (plus the reference as feedforward); "
+    force_kp: float = _f(5.0, lo=0, doc="PID on load-cell force: motor N per N of error (plus the reference as feedforward); "
                                         "10 and ki 4000/s give a ~50 Hz closed force loop (benchmarks/bench_sim.py)")
-    force_ki_per_s: float = _f(4000.0, lo=0)
+    force_ki_per_s: float = _f(50.0, lo=0)
     force_kd_s: float = _f(0.0, lo=0)
     anti_windup_per_s: float = _f(200.0, lo=0, doc="back-calculation gain on the shaping-filter state")
 

@@ -4,6 +4,6 @@
 description: "Fig. 10(b): mass-spring-damper, tau = 2 s, delta = 0.7, steps"
 profile: {kind: msd, k_star_N_per_mm: 0.1, y0_star_mm: 2.9, tau_s: 2.0, delta: 0.7}
 shaping: {omega_k_rad_per_s: 1.5, M_s: 2}
-design: {lambda: 1.0, W: identity, y_min_mm: 0.5, y_max_mm: 5.0, grid_points: 50}
+design: {lambda: 1.0, W: identity, y_min_mm: 0.7, y_max_mm: 4.5, grid_points: 50}
 force: {kind: steps, points: [[0, 0.015], [5, 0.045], [20, 0.015]]}
 simulation: {duration_s: 35, seed: 10}

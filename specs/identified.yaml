@@ -16,6 +16,6 @@ plant:
     Re_kohm: [20, 0, 0.886427]   # kOhm
 profile: {kind: linear, k_star_N_per_mm: 0.05, y0_star_mm: 2.9}
 shaping: {omega_k_rad_per_s: 15, M_s: 2}
-design: {lambda: 1.0, W: identity, y_min_mm: 0.5, y_max_mm: 5.0, grid_points: 50}
-force: {kind: sine, frequency_hz: 0.1, mean_N: 0.027, amplitude_N: 0.019, phase_deg: -90}
+design: {lambda: 1.0, W: identity, y_min_mm: 1.6, y_max_mm: 3.2, grid_points: 50}
+force: {kind: sine, frequency_hz: 0.1, mean_N: 0.026, amplitude_N: 0.016, phase_deg: -90}
 simulation: {duration_s: 20, seed: 12}

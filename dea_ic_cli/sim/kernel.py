@@ -3,7 +3,9 @@
 Multirate schedule (all periods are integer multiples of the acquisition period T):
 
     every tick k (acquisition, self-sensing)    t_k = k T, T = 1 / acquisition_rate_hz
-      rig: sample v, i (+ noise); band-pass, RLS (34), Ce -> y_hat, y filter, velocity filter
+      rig: sample v, i (+ noise); band-pass, RLS (34), Ce -> y_raw; then either the model-based
+      observer (y_hat, x2_hat from the plant model (3) driven by the commanded u and the measured
+      force, corrected by y_raw; forward Euler at T) or a low-pass and a filtered derivative
     k % force_div == 0 (force loop, 2 kHz)
       rig: sample the load cell (+ noise); PID + feedforward -> motor force (held)
     k % ctrl_div == 0 (interaction control, 5 kHz)
@@ -65,7 +67,10 @@ P_VF_A = 20      # exp(-w_v T)
 P_YLO = 21       # mm, stop if y < P_YLO
 P_YHI = 22       # mm, stop if y > P_YHI
 P_Y0STAR = 23    # mm
-N_PAR = 24
+P_OBS = 24       # 1: model-based observer for y_hat, x2_hat; 0: low-pass + filtered derivative
+P_OBS_L1 = 25    # 1/s, observer gain on y
+P_OBS_L2 = 26    # 1/s^2, observer gain on dy/dt
+N_PAR = 27
 
 # column indices of the plant table (tables.COLUMNS)
 C_G, C_A22, C_A23, C_H, C_A33, C_B21, C_CE, C_RE, C_INVK = 0, 1, 2, 3, 4, 5, 6, 7, 8
@@ -191,6 +196,9 @@ def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
     a_y = par[P_YLP_A]
     w_v = par[P_VF_W]
     a_v = par[P_VF_A]
+    use_obs = par[P_OBS] > 0.5
+    l1 = par[P_OBS_L1]
+    l2 = par[P_OBS_L2]
     ylo = par[P_YLO]
     yhi = par[P_YHI]
     y0s = par[P_Y0STAR]
@@ -221,6 +229,7 @@ def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
     vf_z = y
     y_hat = y
     x2_hat = 0.0
+    yo, vo, x3o = y, yd, x3  # observer states
     Ce_hat = interp_uniform(tab_y0, tab_dy, tab[:, C_CE], y)
     pid_I = 0.0
     pid_e_prev = 0.0
@@ -248,10 +257,22 @@ def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
                 elif Ce_hat > ce_hi:
                     Ce_hat = ce_hi
             y_raw = interp_uniform(ce0, dce, y_of_ce, Ce_hat)  # calibration inverse y(Ce)
-            y_lp = a_y * y_lp + (1.0 - a_y) * y_raw  # first-order low-pass, exact ZOH
-            x2_hat = w_v * (y_raw - vf_z)  # filtered derivative s w_v / (s + w_v)
-            vf_z = vf_z + (1.0 - a_v) * (y_raw - vf_z)
-            y_hat = y_lp
+            if use_obs:
+                # Luenberger observer on (3): x^' = A(y^) x^ + B_f f_meas + B_u(y^) u + L (y_raw - y^)
+                ko, wo = _row(tab_y0, tab_dy, n_tab, yo)
+                innov = y_raw - yo
+                ao = (_at(tab, ko, wo, C_G) + _at(tab, ko, wo, C_A22) * vo + _at(tab, ko, wo, C_A23) * x3o
+                      + _at(tab, ko, wo, C_B21) * u - acc * f_meas)
+                x3o += T * (_at(tab, ko, wo, C_H) + _at(tab, ko, wo, C_A33) * x3o)
+                yo += T * (vo + l1 * innov)
+                vo += T * (ao + l2 * innov)
+                y_hat = yo
+                x2_hat = vo
+            else:
+                y_lp = a_y * y_lp + (1.0 - a_y) * y_raw  # first-order low-pass, exact ZOH
+                x2_hat = w_v * (y_raw - vf_z)  # filtered derivative s w_v / (s + w_v)
+                vf_z = vf_z + (1.0 - a_v) * (y_raw - vf_z)
+                y_hat = y_lp
             f_dea = _cell_force(y, yd, s, sd, k_cell, c_cell)
         else:
             y_hat = y
@@ -351,13 +372,17 @@ def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
             break
         # ---- plant over [t_k, t_k+1) ---------------------------------------------------------
         q_tick = q
-        for _ in range(n_sub):
+        for j_sub in range(n_sub):
             if rig:
                 kk, ww = _row(tab_y0, tab_dy, n_tab, y)
                 Ce = _at(tab, kk, ww, C_CE)
                 Re = _at(tab, kk, ww, C_RE) * 1e-6  # kOhm -> kV/uA
+                # the probe is synthesised at the substep rate (a smooth sinusoid into the amplifier),
+                # the actuation voltage is held between control updates
+                v_tgt = v_cmd + probe_a * math.sin(probe_w * (t + (j_sub + 1) * h))
+                v_tgt = min(max(v_tgt, 0.0), vmax)
                 v0 = v_amp
-                v1 = v_in + (v0 - v_in) * e_amp  # first-order lag, exact over h
+                v1 = v_tgt + (v0 - v_tgt) * e_amp  # first-order lag, exact over h
                 dv_max = ilim * h / Ce  # current limit as a slew limit: |C dv/dt| <= I_lim
                 if v1 - v0 > dv_max:
                     v1 = v0 + dv_max

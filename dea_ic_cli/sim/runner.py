@@ -50,6 +50,9 @@ undamped, rings at every force change, and the 2 kHz force loop cannot damp it."
 
 MODES = ("ideal", "rig")
 
+OBSERVER_DAMPING = 0.7
+"""Damping ratio of the observer's error dynamics (before the plant's own local stiffness)."""
+
 STATUS_NAMES = {kn.STATUS_COMPLETED: "completed", kn.STATUS_DIVERGED: "diverged", kn.STATUS_LEFT_DOMAIN: "left_domain"}
 
 
@@ -249,6 +252,10 @@ def _simulate(plant, profile, shaping, K, v_max_kV, force, sim, sensing, rig, mo
     par[kn.P_YLO] = ylo
     par[kn.P_YHI] = yhi
     par[kn.P_Y0STAR] = profile.y0_star_mm
+    w_o = 2.0 * math.pi * sensing.observer_hz
+    par[kn.P_OBS] = 1.0 if sensing.velocity_estimator == "observer" else 0.0
+    par[kn.P_OBS_L1] = 2.0 * OBSERVER_DAMPING * w_o  # error poles s^2 + 2 zeta w_o s + w_o^2
+    par[kn.P_OBS_L2] = w_o**2
 
     t_wall = time.perf_counter()
     rec, n_rec, status, k_stop = kn.run_kernel(
@@ -296,14 +303,22 @@ SETTLING_BAND_FRACTION = 0.05
 """Settling band: this fraction of the step's desired displacement change |delta f| / k*(y0*) ..."""
 
 SETTLING_BAND_FLOOR_MM = 0.02
-"""... but at least this (mm): about the error that load-cell noise alone leaves in e_i_true
-(0.3 mN through a soft k* = 0.013 N/mm is 0.023 mm), so that small steps can settle at all."""
+"""... but at least this (mm), so that small steps can settle at all: about the self-sensing error
+the rig leaves in y (6-20 um RMS on the shipped specs) ..."""
 
-SETTLING_SMOOTH_S = 0.005
-"""|e_i_true| is averaged over this trailing window (s) before the band test, to ignore sample noise."""
+SETTLING_NOISE_FACTOR = 2.0
+"""... and at least this many times the displacement that the force-measurement noise alone
+commands through the desired spring, sigma_f / k*(y0*) (rig mode: 0.3 mN / 0.013 N/mm = 23 um),
+because the controller follows the measured force by design."""
+
+SETTLING_SMOOTH_S = 0.05
+"""|e_i_true| is averaged over this trailing window (s) before the band test: settling concerns the
+envelope of the transient, while the rig's e_i carries force-loop and load-cell noise (10-20 um RMS,
+a few Hz to 100 Hz).  50 ms is a quarter of the 0.2-0.3 s settling the paper reports."""
 
 
-def compute_metrics(trace: Trace, profile: Profile, y_domain_mm: tuple[float, float], warmup_s: float) -> Metrics:
+def compute_metrics(trace: Trace, profile: Profile, y_domain_mm: tuple[float, float], warmup_s: float,
+                    force_noise_N: float = 0.0) -> Metrics:
     """Figures of merit of a run.
 
     Parameters
@@ -314,6 +329,9 @@ def compute_metrics(trace: Trace, profile: Profile, y_domain_mm: tuple[float, fl
     y_domain_mm : (y_min, y_max)
     warmup_s : float
         Samples before this time are ignored (except for the peak voltage, taken over the whole run).
+    force_noise_N : float
+        RMS noise of the force the controller measures (the load cell in rig mode, 0 in ideal mode);
+        it sets a floor of the settling band (``SETTLING_NOISE_FACTOR``).
 
     Returns
     -------
@@ -360,7 +378,8 @@ def compute_metrics(trace: Trace, profile: Profile, y_domain_mm: tuple[float, fl
         bands = []
         for n, i0 in enumerate(steps):
             i1 = steps[n + 1] if n + 1 < steps.size else t.size
-            b = max(SETTLING_BAND_FRACTION * abs(f[i0] - f[i0 - 1]) / k0, SETTLING_BAND_FLOOR_MM)
+            b = max(SETTLING_BAND_FRACTION * abs(f[i0] - f[i0 - 1]) / k0, SETTLING_BAND_FLOOR_MM,
+                    SETTLING_NOISE_FACTOR * force_noise_N / k0)
             bands.append(b)
             outside = np.nonzero(e_s[i0:i1] > b)[0]
             if outside.size == 0:
