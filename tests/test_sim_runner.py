@@ -192,3 +192,13 @@ def test_force_loop_follows_the_reference_up_to_10_hz():
     assert _force_gain("fig8c", 1.0, 0.03) == pytest.approx(1.0, abs=0.05)
     assert _force_gain("fig8c", 5.0, 0.03) == pytest.approx(1.0, abs=0.1)
     assert _force_gain("fig8c", 10.0, 0.03) > FORCE_GAIN_10HZ_MIN
+
+
+def test_interaction_error_grows_with_the_force_frequency():
+    """Sec. IV-C: 'increasing the frequency of the applied force makes the interaction error larger'."""
+    rms = []
+    for f_hz in (0.1, 0.5, 2.0):
+        force = ForceSpec(kind="sine", frequency_hz=f_hz, mean_N=0.015, amplitude_N=0.008)
+        trace, profile, dom = _run("fig8c", "ideal", 1.0 + 2.0 / f_hz, force=force)
+        rms.append(compute_metrics(trace, profile, dom, warmup_s=1.0).rms_e_i_mm)
+    assert rms[0] < rms[1] < rms[2]

@@ -1,0 +1,115 @@
+"""Every shipped experiment, end to end: `dea-ic batch specs/` in a temporary folder, then the
+paper's observations (Sec. IV-C..E) checked on the stored results.
+
+The specs run at their full durations and rates; only the *storage* is decimated (every 20th
+20 kHz sample, `simulation.decimate`) so that the run fits on a CI disk: metrics are computed
+before decimation.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from dea_ic_cli.cli import app
+from dea_ic_cli.io.hdf5 import read_design, read_simulation
+
+SPECS = Path(__file__).resolve().parents[1] / "specs"
+STORAGE_DECIMATION = 20
+
+SINE = ("fig8a", "fig8c", "fig9a", "fig9c", "identified")
+AM_SQUARE = ("fig8b", "fig8d", "fig9b", "fig9d")
+AM_SQUARE_RIG_SETTLING = ("fig8d", "fig9b", "fig9d")
+"""fig8b (k* = 0.013 N/mm) is excluded in rig mode: a known limitation (see test_sim_runner)."""
+MSD = ("fig10a", "fig10b", "fig10c")
+
+RMS_ERROR_SHARE_OF_STROKE = 0.10
+SETTLING_LIMIT_S = 0.5
+SENSING_SHARE_OF_STROKE = 0.03
+SPIKE_OVER_RMS = 5.0
+"""Fig. 10: 'the displacement exhibits a spike every time the force undergoes a sudden change'."""
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("experiments")
+    specs = tmp / "specs"
+    specs.mkdir()
+    for p in sorted(SPECS.glob("*.yaml")):
+        data = yaml.safe_load(p.read_text())
+        data.setdefault("simulation", {})["decimate"] = STORAGE_DECIMATION
+        (specs / p.name).write_text(yaml.safe_dump(data, sort_keys=False))
+    old = os.getcwd()
+    os.chdir(tmp)
+    try:
+        res = CliRunner().invoke(app, ["batch", "specs", "--out", "results", "--jobs", "2"], catch_exceptions=False)
+    finally:
+        os.chdir(old)
+    return tmp / "results", res
+
+
+def _runs(results_dir: Path, name: str):
+    d = read_design(results_dir / name / "design.h5")
+    s = read_simulation(results_dir / name / "simulation.h5")
+    return d, s.runs
+
+
+def test_batch_succeeds_for_every_spec(results):
+    results_dir, res = results
+    assert res.exit_code == 0, res.stdout + res.stderr
+    rows = list(csv.DictReader((results_dir / "summary.csv").open()))
+    assert sorted(r["spec"] for r in rows) == sorted(p.stem for p in SPECS.glob("*.yaml"))
+    for r in rows:
+        assert r["error"] == "" and r["design"] == "designed"
+        assert (results_dir / r["spec"] / "traces.h5").exists()
+        assert len(list((results_dir / r["spec"] / "figures").glob("*.png"))) == 5
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in SPECS.glob("*.yaml")))
+def test_every_experiment_verifies_completes_and_respects_v_max(results, name):
+    d, runs = _runs(results[0], name)
+    assert d.verification_passed and all(c.passed for c in d.checks)
+    assert set(runs) == {"ideal", "rig"}
+    for mode, run in runs.items():
+        assert run.status == "completed", (mode, run.message)
+        assert run.metrics["in_domain"]
+        assert run.metrics["peak_v_kV"] <= d.v_max_kV
+        assert np.nanmax(run.signals["v_in"]) <= d.v_max_kV
+
+
+@pytest.mark.parametrize("name", SINE)
+def test_sine_experiments_follow_the_desired_curve(results, name):
+    _, runs = _runs(results[0], name)
+    for mode, run in runs.items():
+        m = run.metrics
+        assert m["rms_e_i_mm"] < RMS_ERROR_SHARE_OF_STROKE * m["stroke_mm"], mode
+
+
+@pytest.mark.parametrize("name", AM_SQUARE)
+def test_am_square_error_settles_after_each_step(results, name):
+    _, runs = _runs(results[0], name)
+    modes = ("ideal", "rig") if name in AM_SQUARE_RIG_SETTLING else ("ideal",)
+    for mode in modes:
+        st = runs[mode].settling_times_s
+        assert st.size >= 15 and np.all(np.isfinite(st)) and st.max() < SETTLING_LIMIT_S, (mode, st)
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in SPECS.glob("*.yaml")))
+def test_self_sensing_error_is_a_few_percent_of_the_stroke(results, name):
+    _, runs = _runs(results[0], name)
+    m = runs["rig"].metrics
+    assert m["sensing_rms_mm"] < SENSING_SHARE_OF_STROKE * m["stroke_mm"]
+
+
+@pytest.mark.parametrize("name", MSD)
+def test_dynamic_profile_spikes_at_each_force_step(results, name):
+    _, runs = _runs(results[0], name)
+    for mode, run in runs.items():
+        m = run.metrics
+        assert m["peak_e_i_mm"] > SPIKE_OVER_RMS * m["rms_e_i_mm"], mode
