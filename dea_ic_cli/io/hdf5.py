@@ -34,6 +34,7 @@ import h5py
 import numpy as np
 
 from ..design.conditions import Normalisation  # pure NumPy (no solver)
+from ..design.verify import Check
 from ..errors import ResultFileError, StaleResultError
 from ..model.build import profile_from_spec
 from ..model.plant import Plant
@@ -90,19 +91,31 @@ ATTEMPT_DTYPE = np.dtype([("solver", h5py.string_dtype()), ("settings", h5py.str
 # Stored objects
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
-class StoredCheck:
-    """One verification check as stored: ``value relation limit`` (``where_y_mm`` None if global)."""
+class Provenance:
+    """Where a stored result comes from (the fields every dea-ic results file carries).
 
-    name: str
-    value: float
-    relation: str
-    limit: float
-    passed: bool
-    where_y_mm: float | None = None
+    Attributes
+    ----------
+    path : Path
+        File read.
+    file_sha256 : str
+        SHA-256 of the file bytes.
+    format_version : int
+    code_version, dea_ic_version, created_utc : str
+    versions : dict package -> version
+    spec_text, spec_sha256, spec_name : str
+    """
 
-    def describe(self) -> str:
-        at = f" at y = {self.where_y_mm:.3f} mm" if self.where_y_mm is not None else ""
-        return f"{self.name}: {self.value:.4g} {self.relation} {self.limit:.4g}{at} -> {'ok' if self.passed else 'FAILED'}"
+    path: Path
+    file_sha256: str
+    format_version: int
+    code_version: str
+    dea_ic_version: str
+    created_utc: str
+    versions: dict[str, str]
+    spec_text: str
+    spec_sha256: str
+    spec_name: str
 
 
 @dataclass(frozen=True, eq=False)
@@ -116,7 +129,7 @@ class StoredAttempt:
 
 
 @dataclass(frozen=True, eq=False)
-class StoredDesign:
+class StoredDesign(Provenance):
     """Everything ``design.h5`` holds, as plain NumPy arrays and strings.
 
     Enough to re-run the verification without a solver (the plant is rebuilt from
@@ -184,7 +197,7 @@ class StoredDesign:
     attempts : tuple of StoredAttempt
     timings_s : dict
     verification_passed : bool or None
-    checks : tuple of StoredCheck
+    checks : tuple of Check (dea_ic_cli.design.verify)
     y_dense_mm, lmi24_max_eig_dense, spectral_abscissa_dense, hinf_dense : (M,) or None
     lmi24_max_eig_grid : (N,) or None
     poles_dense : (M, n_a) complex or None
@@ -194,16 +207,6 @@ class StoredDesign:
         The ``units`` attribute of the dataset behind each array field.
     """
 
-    path: Path
-    file_sha256: str
-    format_version: int
-    code_version: str
-    dea_ic_version: str
-    created_utc: str
-    versions: dict[str, str]
-    spec_text: str
-    spec_sha256: str
-    spec_name: str
     spec_source_path: str
     plant_kind: str
     v_max_kV: float
@@ -266,7 +269,7 @@ class StoredDesign:
     attempts: tuple[StoredAttempt, ...]
     timings_s: dict[str, float]
     verification_passed: bool | None
-    checks: tuple[StoredCheck, ...]
+    checks: tuple[Check, ...]
     y_dense_mm: np.ndarray | None
     lmi24_max_eig_dense: np.ndarray | None
     lmi24_max_eig_grid: np.ndarray | None
@@ -327,7 +330,7 @@ class StoredRun:
 
 
 @dataclass(frozen=True, eq=False)
-class StoredSimulation:
+class StoredSimulation(Provenance):
     """Everything ``simulation.h5`` holds.
 
     Attributes
@@ -343,16 +346,6 @@ class StoredSimulation:
     runs : dict mode -> StoredRun
     """
 
-    path: Path
-    file_sha256: str
-    format_version: int
-    code_version: str
-    dea_ic_version: str
-    created_utc: str
-    versions: dict[str, str]
-    spec_text: str
-    spec_sha256: str
-    spec_name: str
     design_sha256: str
     runs: dict[str, StoredRun]
 
@@ -726,9 +719,9 @@ def _root(r: _Reader) -> dict[str, Any]:
                 versions={pkg: _text(a[f"{pkg}_version"]) for pkg in VERSIONED_PACKAGES if f"{pkg}_version" in a})
 
 
-def _checks(r: _Reader, name: str) -> tuple[StoredCheck, ...]:
+def _checks(r: _Reader, name: str) -> tuple[Check, ...]:
     rows = r.array(name)
-    return tuple(StoredCheck(_text(c["name"]), float(c["value"]), _text(c["relation"]), float(c["limit"]),
+    return tuple(Check(_text(c["name"]), float(c["value"]), _text(c["relation"]), float(c["limit"]),
                              bool(c["passed"]), None if np.isnan(c["where_y_mm"]) else float(c["where_y_mm"]))
                  for c in rows)
 
