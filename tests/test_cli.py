@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import h5py
@@ -116,6 +117,17 @@ def test_three_command_flow_and_stale_chain(tmp_path):
     with h5py.File(res / "traces.h5") as h5:
         assert {"ideal", "rig"} <= set(h5.keys())
         assert h5["rig/y"].attrs["units"] == "mm"
+    # the design changes after its simulation: report refuses, unless --force
+    design_h5 = res / "design.h5"
+    design_h5.write_bytes(design_h5.read_bytes())  # same content: same hash, still accepted
+    code, _, err = run(["report"], tmp_path)
+    assert code == 0, err
+    time.sleep(1.1)  # design.h5 records its creation time to the second: a new design, new bytes
+    code, _, err = run(["design", str(spec), "--out", "other"], tmp_path)
+    assert code == 0, err
+    (res / "design.h5").write_bytes((tmp_path / "other" / "flow" / "design.h5").read_bytes())
+    code, _, err = run(["report", str(res)], tmp_path)
+    assert code == 2 and "design changed after its simulation" in err
     # the spec changes after its design: simulate and report refuse, unless --force
     spec.write_text(spec.read_text() + "# edited\n")
     code, _, err = run(["simulate"], tmp_path)

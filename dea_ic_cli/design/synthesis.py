@@ -208,7 +208,8 @@ def design_from_spec(loaded: LoadedSpec) -> Design:
         if reach is not None and (reach[0] < spec.design.y_min_mm or reach[1] > spec.design.y_max_mm):
             warnings.append(f"static equilibria for forces {f_range[0]:.4g}-{f_range[1]:.4g} N and u in "
                             f"[0, {v_max**2:g}] kV^2 span y = {reach[0]:.2f}-{reach[1]:.2f} mm, beyond the design "
-                            f"domain [{spec.design.y_min_mm:g}, {spec.design.y_max_mm:g}] mm")
+                            f"domain [{spec.design.y_min_mm:g}, {spec.design.y_max_mm:g}] mm: the guarantees hold "
+                            f"only while y stays in the domain (simulate stops a run that leaves it)")
 
     aug = build_augmented(plant, profile, shaping, y)
     aug_dense = build_augmented(plant, profile, shaping, yd)
