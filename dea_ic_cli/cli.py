@@ -214,6 +214,8 @@ def simulate(target: Optional[str] = typer.Argument(None, help="Spec file or res
             res = simulate_step(exp, out, [mode] if mode else None, force)
             for n in res.notes:
                 typer.echo(f"note: {n}", err=True)
+            for w in res.warnings:
+                typer.echo(f"warning: {w}", err=True)
             _print_metrics(res)
             typer.echo(f"  -> {exp.simulation_path}")
             raise_if_aborted(res)

@@ -74,6 +74,7 @@ class SimulateOutcome:
     exp: Experiment
     designed_first: bool
     notes: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
     metrics: dict = field(default_factory=dict)
     statuses: dict = field(default_factory=dict)
 
@@ -108,6 +109,7 @@ def simulate_step(exp: Experiment, out: Path, modes: list[str] | None = None, fo
     spec = loaded.spec
     plant, profile, shaping = model_from_spec(loaded)
     base_dir = loaded.path.parent if loaded.path else None
+    outcome.warnings += reference_region_warnings(loaded, plant, profile, base_dir, sd.y_domain_mm)
     traces, metrics = {}, {}
     for mode in modes or list(spec.simulation.modes):
         tr = simulate(plant, profile, shaping, sd.K, spec.v_max_kV, spec.force, spec.simulation, spec.sensing,
@@ -119,6 +121,27 @@ def simulate_step(exp: Experiment, out: Path, modes: list[str] | None = None, fo
     write_simulation(exp.simulation_path, loaded, sd.file_sha256, traces, metrics, code_version())
     outcome.metrics = metrics
     return outcome
+
+
+def reference_region_warnings(loaded: LoadedSpec, plant, profile, base_dir, y_domain_mm) -> list[str]:
+    """Warn where the reference force (as the run will apply it) asks for a displacement outside
+    the achievable region between the 0 V and v_max static curves (paper Fig. 3)."""
+    import numpy as np
+
+    from .model.statics import profile_region_check
+    from .sim.forces import force_reference
+
+    s = loaded.spec
+    t = np.arange(0.0, s.simulation.duration_s, 1e-3)
+    f = force_reference(s.force, t, base_dir)
+    region = profile_region_check(plant, profile, (float(f.min()), float(f.max())), s.v_max_kV,
+                                  (min(0.05, y_domain_mm[0]), max(6.0, y_domain_mm[1])))
+    out = []
+    for a, b in region.offending_ranges():
+        when = t[(f >= a) & (f <= b)]
+        out.append(f"the reference force {a:.4g}-{b:.4g} N (first at t = {when[0]:.3g} s) asks for a "
+                   f"desired displacement outside the achievable region of the actuator")
+    return out
 
 
 def raise_if_aborted(outcome: SimulateOutcome) -> None:

@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..model.augmented import AugmentedPlant, build_augmented
-from ..model.build import check_plant_on_domain, plant_from_spec, profile_from_spec, shaping_from_spec, weight_matrix
+from ..model.build import (check_plant_on_domain, check_profile_on_domain, plant_from_spec, profile_from_spec,
+                           shaping_from_spec, weight_matrix)
 from ..model.plant import Plant
 from ..model.profiles import Profile
 from ..model.shaping import ShapingFilter
@@ -184,6 +185,7 @@ def design_from_spec(loaded: LoadedSpec) -> Design:
     plant, profile, shaping = model_from_spec(loaded)
     y, yd = grids(spec)
     check_plant_on_domain(plant, yd)
+    check_profile_on_domain(profile, yd)
     lam, margin, v_max = spec.design.lambda_, spec.design.lmi_margin, spec.v_max_kV
 
     warnings: list[str] = []

@@ -74,3 +74,21 @@ def check_plant_on_domain(plant: Plant, y_mm: np.ndarray) -> None:
             raise SpecError(f"{msg}; violated at y = {bad[0]:.3g} mm" + (f" .. {bad[-1]:.3g} mm" if bad.size > 1 else ""))
     if plant.m_kg <= 0:
         raise SpecError("plant: mass must be positive")
+
+
+def check_profile_on_domain(profile: Profile, y_mm: np.ndarray) -> None:
+    """The desired static curve must give one y* per force on the domain (9): k*(y) > 0, and the
+    force k*(y) (y0* - y) must fall strictly as y rises (a softening curve turns back beyond
+    y0* - 1/alpha)."""
+    k = profile.k_star(y_mm)
+    if not np.all(k > 0):
+        bad = y_mm[k <= 0]
+        raise SpecError(f"profile: k*(y) must be positive on the design domain; it is not at y = {bad[0]:.3g} mm")
+    if profile.kind in ("softening", "stiffening"):
+        f = profile.static_force(y_mm)
+        rising = np.flatnonzero(np.diff(f) >= 0)
+        if rising.size:
+            y_bad = y_mm[rising[-1] + 1]
+            raise SpecError(f"profile.alpha_per_mm: {profile.alpha_per_mm:g} makes the desired force "
+                            f"k*(y) (y0* - y) turn back at y = {y_bad:.3g} mm inside the design domain, so a force "
+                            f"has two desired displacements; allowed: alpha_per_mm < 1 / (y0* - design.y_min_mm)")
