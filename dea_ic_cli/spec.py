@@ -25,9 +25,22 @@ from .errors import SpecError
 
 
 class _Loader(yaml.SafeLoader):
-    """SafeLoader that also reads 1e5 / 1.0e-3 (YAML 1.2 floats) as numbers, not strings."""
+    """SafeLoader that also reads 1e5 / 1.0e-3 (YAML 1.2 floats) as numbers, not strings, and
+    refuses duplicate keys (plain YAML silently keeps the last one)."""
 
 
+def _mapping_without_duplicates(loader, node, deep=False):
+    seen = {}
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        if key in seen:
+            raise SpecError(f"{key}: duplicate key (lines {seen[key] + 1} and {key_node.start_mark.line + 1}); "
+                            f"give each key once, merging its settings into one mapping")
+        seen[key] = key_node.start_mark.line
+    return loader.construct_mapping(node, deep=deep)
+
+
+_Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _mapping_without_duplicates)
 _Loader.yaml_implicit_resolvers = {k: list(v) for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
 _Loader.add_implicit_resolver(
     "tag:yaml.org,2002:float",

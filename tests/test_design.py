@@ -16,6 +16,8 @@ HINF_TOL = 1e-5
 """hinf_norm bisects to 1e-6 relative; 1e-5 leaves room for the oracle's own rounding."""
 
 FAST = "design: {grid_points: 12}\n"
+NARROW = "design: {grid_points: 12, y_min_mm: 1.8, y_max_mm: 3.2}\n"
+"""The nonlinear specs of specs/fig9*.yaml use this domain: alpha = 0.5 turns back below 0.9 mm."""
 
 
 def test_hinf_norm_closed_form_second_order():
@@ -70,12 +72,13 @@ SPECS = {
 
 @pytest.mark.parametrize("name", SPECS)
 def test_every_reported_design_verifies(name):
-    d = design_from_spec(parse_spec(FAST + SPECS[name]))
+    head = NARROW if name in ("softening", "stiffening") else FAST
+    d = design_from_spec(parse_spec(head + SPECS[name]))
     assert d.status == "designed", d.advice
     v = d.verification
     assert v.passed and all(c.passed for c in v.checks)
     # the properties the status stands for, recomputed here from the returned gain
-    A, B, C, D = build_augmented(*model_from_spec(parse_spec(FAST + SPECS[name])), v.y_dense_mm).closed_loop(d.K)
+    A, B, C, D = build_augmented(*model_from_spec(parse_spec(head + SPECS[name])), v.y_dense_mm).closed_loop(d.K)
     assert np.linalg.eigvals(A).real.max() < 0
     assert v.hinf_dense.max() <= d.lam
     assert d.norm_KW < d.gamma
@@ -119,3 +122,10 @@ def test_profile_outside_the_achievable_region_warns():
     assert d.region is not None and not d.region.ok
     a, b = d.region.offending_ranges()[-1]
     assert a == pytest.approx(0.0279, abs=5e-4) and b == pytest.approx(0.05)
+
+
+def test_a_softening_curve_that_turns_back_is_refused():
+    from dea_ic_cli.errors import SpecError
+
+    with pytest.raises(SpecError, match=r"^profile\.alpha_per_mm: 0\.5 makes the desired force .* turn back at y = 0\.[89]"):
+        design_from_spec(parse_spec("profile: {kind: softening, k_star_N_per_mm: 0.1, alpha_per_mm: 0.5}"))

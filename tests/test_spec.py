@@ -80,6 +80,7 @@ BAD = [
     ("profile: [1, 2]", r"^profile: expected a mapping of keys"),
     ("name: 'a b'", r"^name: 'a b' may contain only"),
     ("profile: {kind: linear", r"^<yaml>: not valid YAML \(line"),
+    ("design: {grid_points: 12}\ndesign: {y_min_mm: 1}", r"^design: duplicate key \(lines 1 and 2\)"),
 ]
 
 
