@@ -174,7 +174,7 @@ FORCE_GAIN_10HZ_MIN = 0.707
 """-3 dB at 10 Hz or above: with the k* = 0.2 N/mm controller holding the DEA the force loop passes
 1-5 Hz within 7 % and 10 Hz at 0.82 (measured).  That is ten times faster than the slowest designed
 behaviour (tau = 2 s, Sec. IV-E asks for a motor loop an order of magnitude faster).  On the
-k* = 0.013 N/mm spring the same loop is mass-limited to about 2 Hz (see the note)."""
+k* = 0.013 N/mm spring the same loop is mass-limited to about 2 Hz (docs/simulation.md)."""
 
 
 def _force_gain(name, f_hz, mean_N):

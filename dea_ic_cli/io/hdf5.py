@@ -479,7 +479,7 @@ def write_design(path: str | Path, loaded_spec: LoadedSpec, design: Design, plan
     plant : Plant
         The plant the design used; sampled on a fine y scan for the figures (Fig. 2(d), 3, 5).
     code_version : str
-        Root attribute ``code_version`` (the lead's staleness key).
+        Root attribute ``code_version`` (what batch reruns compare to decide staleness).
 
     Returns
     -------
