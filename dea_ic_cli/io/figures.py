@@ -324,6 +324,16 @@ def _verification_figure(d: StoredDesign, path: Path) -> Path:
 # ---------------------------------------------------------------------------------------------
 # Simulation figures
 # ---------------------------------------------------------------------------------------------
+def _plot_true_and_sensed_y(ax, runs, n: int) -> None:
+    """True y of every run, and its self-sensed y_hat where the run had self-sensing."""
+    for k, (mode, run) in enumerate(runs):
+        st = _mode_style(mode, k)
+        if not np.array_equal(run.signals["y_hat"], run.signals["y"]):
+            _plot_t(ax, run, "y_hat", color=st["color"], lw=0.6, alpha=0.3, zorder=2,
+                    label=f"self-sensed y_hat, {mode}")
+        _plot_t(ax, run, "y", color=st["color"], lw=1.1, zorder=_z(k, n), label=f"true y, {st['label']}")
+
+
 def simulation_figures(stored_design: StoredDesign, stored_sim: StoredSimulation, out_dir: str | Path) -> list[Path]:
     """Write ``run_<spec>.png`` (Figs. 8-10 layout) and ``sensing_<spec>.png``; return their paths.
 
@@ -387,12 +397,8 @@ def _run_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
     ax_f.set_ylabel(_label("force f", un.get("f_ref")))
 
     # (b) displacement: true, self-sensed, desired
+    _plot_true_and_sensed_y(ax_y, runs, n)
     for k, (mode, run) in enumerate(runs):
-        st = _mode_style(mode, k)
-        if not np.array_equal(run.signals["y_hat"], run.signals["y"]):
-            _plot_t(ax_y, run, "y_hat", color=st["color"], lw=0.6, alpha=0.3, zorder=2,
-                    label=f"self-sensed y_hat, {mode}")
-        _plot_t(ax_y, run, "y", color=st["color"], lw=1.1, zorder=_z(k, n), label=f"true y, {st['label']}")
         _plot_t(ax_y, run, "y_star", color="k" if k == 0 else "0.55", lw=1.0, ls="--",
                 zorder=10 if k == 0 else 1, label=f"desired y*, {mode}")
     ax_y.set_ylim(*_run_limits(runs, ("y", "y_hat", "y_star")))
@@ -457,12 +463,7 @@ def _sensing_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
         _shade_warmup(ax, sim)
 
     ax = axs[0]
-    for k, (mode, run) in enumerate(runs):
-        st = _mode_style(mode, k)
-        if not np.array_equal(run.signals["y_hat"], run.signals["y"]):
-            _plot_t(ax, run, "y_hat", color=st["color"], lw=0.6, alpha=0.3, zorder=2,
-                    label=f"self-sensed y_hat, {mode}")
-        _plot_t(ax, run, "y", color=st["color"], lw=1.1, zorder=_z(k, n), label=f"true y, {st['label']}")
+    _plot_true_and_sensed_y(ax, runs, n)
     ax.set_ylim(*_run_limits(runs, ("y", "y_hat")))
     ax.set_title("True and self-sensed displacement")
     ax.set_ylabel(_label("displacement", un.get("y")))
