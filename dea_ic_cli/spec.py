@@ -224,6 +224,9 @@ class RigSpec:
                                         "10 and ki 4000/s give a ~50 Hz closed force loop (benchmarks/bench_sim.py)")
     force_ki_per_s: float = _f(50.0, lo=0)
     force_kd_s: float = _f(0.0, lo=0)
+    force_integral_band_N: float | None = _f(0.002, lo=0, lo_open=True,
+                                             doc="integrate the force error only while it is below this "
+                                                 "(conditional-integration anti-windup); null: always")
     anti_windup_per_s: float = _f(200.0, lo=0, doc="back-calculation gain on the shaping-filter state")
 
 

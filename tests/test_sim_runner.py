@@ -80,8 +80,9 @@ def test_sine_stays_on_the_desired_curve(name, mode):
 
 
 SOFT_RIG_XFAIL = pytest.mark.xfail(strict=True, reason=(
-    "known limitation: on the k* = 0.013 N/mm spring the rig's force loop is mass-limited to ~2 Hz and "
-    "the force on the DEA keeps moving for ~1 s after each step; e_i settles in 0.4-1 s, not < 0.5 s"))
+    "known limitation: on the k* = 0.013 N/mm spring the force on the DEA fluctuates by ~1 mN in the rig "
+    "(force loop, load-cell contact), which alone moves the desired y* by ~77 um, about the 5 % band; "
+    "e_i (50 ms mean) crosses the band for up to ~1 s after a step instead of settling in < 0.5 s"))
 
 
 @pytest.mark.parametrize("name,mode", [("fig8b", "ideal"), ("fig8d", "ideal"), ("fig8d", "rig"), ("fig9d", "rig"),

@@ -70,7 +70,8 @@ P_Y0STAR = 23    # mm
 P_OBS = 24       # 1: model-based observer for y_hat, x2_hat; 0: low-pass + filtered derivative
 P_OBS_L1 = 25    # 1/s, observer gain on y
 P_OBS_L2 = 26    # 1/s^2, observer gain on dy/dt
-N_PAR = 27
+P_IBAND = 27     # N, the force PID integrates only while |error| is below this (inf: always)
+N_PAR = 28
 
 # column indices of the plant table (tables.COLUMNS)
 C_G, C_A22, C_A23, C_H, C_A33, C_B21, C_CE, C_RE, C_INVK = 0, 1, 2, 3, 4, 5, 6, 7, 8
@@ -288,7 +289,8 @@ def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
             F_un = fr + kp * e_f + pid_I + d_term
             F_m = min(max(F_un, -flim), flim)
             # anti-windup: integrate only when not saturated or when the error unloads the limit
-            if F_un == F_m or (F_un > flim and e_f < 0.0) or (F_un < -flim and e_f > 0.0):
+            if abs(e_f) < par[P_IBAND] and (F_un == F_m or (F_un > flim and e_f < 0.0)
+                                            or (F_un < -flim and e_f > 0.0)):
                 pid_I += ki * Tf * e_f
         if not rig:
             f_meas = fr

@@ -245,6 +245,7 @@ def _simulate(plant, profile, shaping, K, v_max_kV, force, sim, sensing, rig, mo
     par[kn.P_KP] = rig.force_kp
     par[kn.P_KI] = rig.force_ki_per_s
     par[kn.P_KD] = rig.force_kd_s
+    par[kn.P_IBAND] = rig.force_integral_band_N if rig.force_integral_band_N is not None else math.inf
     par[kn.P_FORGET] = sensing.forgetting
     par[kn.P_YLP_A] = math.exp(-2.0 * math.pi * sensing.y_filter_hz * T)
     par[kn.P_VF_W] = 2.0 * math.pi * sensing.velocity_filter_hz
