@@ -74,12 +74,16 @@ def _run(fn):
         _fail(exc)
 
 
-@app.callback()
-def _main(verbose: bool = typer.Option(False, "--verbose", "-v", help="Log progress and show tracebacks."),
+@app.callback(invoke_without_command=True)
+def _main(ctx: typer.Context,
+          verbose: bool = typer.Option(False, "--verbose", "-v", help="Log progress and show tracebacks."),
           version: bool = typer.Option(False, "--version", help="Print the version and exit.")):
     _setup_logging(verbose)
     if version:
         typer.echo(f"dea-ic {__version__}")
+        raise typer.Exit(0)
+    if ctx.invoked_subcommand is None:
+        typer.echo(ctx.get_help())
         raise typer.Exit(0)
 
 

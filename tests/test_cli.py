@@ -41,6 +41,8 @@ def write(tmp: Path, name: str, text: str) -> Path:
 def test_no_subcommand_prints_help(tmp_path):
     code, out, _ = run([], tmp_path)
     assert "design" in out and "simulate" in out and "report" in out and code in (0, 2)
+    code, out, _ = run(["--version"], tmp_path)
+    assert code == 0 and out.startswith("dea-ic ")
 
 
 @pytest.mark.parametrize("cmd", ["validate", "design", "verify", "simulate", "report", "batch"])
