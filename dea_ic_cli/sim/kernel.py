@@ -13,15 +13,17 @@ Multirate schedule (all periods are integer multiples of the acquisition period 
       back-calculation anti-windup; msd profile states (10) by their exact ZOH discretisation
     every tick
       amplifier input v_in = clamp(v_cmd + probe, 0, v_max) held over [t_k, t_k+1)
-      plant over [t_k, t_k+1): n_sub substeps h = T / n_sub, each
-        - amplifier: exact first-order lag over h towards v_in, change limited to I_lim h / Ce(y)
-          (current limit), output clamped to [0, v_max];
+      electrical side over [t_k, t_k+1): n_sub substeps h = T / n_sub, Ce(y) and Re(y) frozen
+      over the sample, each substep
+        - probe sinusoid evaluated at the substep time, added to the held actuation voltage;
+        - amplifier: exact first-order lag over h towards that input, change limited to
+          I_lim h / Ce(y) (current limit), output clamped to [0, v_max];
         - RC circuit (33): charge integrated exactly over h (exponential solution for the
-          voltage linear in time between the substep ends, Ce and Re frozen at the substep start);
-          the current sample i_k is the mean current (q_k - q_k-1) / T over the period;
-        - mechanics (DEA [y, dy/dt, x3] by (3) through the tabulated plant functions, actuator
-          tip [s, ds/dt], load cell spring f = k_cell max(0, y - s)) by classical RK4 with the motor
-          force and u = mean of v^2 over the substep held.
+          voltage linear in time between the substep ends);
+        the current sample i_k is the mean current (q_k - q_k-1) / T over the period;
+      mechanics over [t_k, t_k+1): one classical RK4 step (h = T) on the DEA [y, dy/dt, x3] by (3)
+      through the tabulated plant functions, the actuator tip [s, ds/dt] and the load-cell spring
+      f = k_cell max(0, y - s), with the motor force and u = mean of v^2 over the sample held.
 
 In ideal mode the sensing, amplifier, RC circuit, actuator and load cell are skipped: the reference
 force acts on the DEA and the controller reads the true y and dy/dt.
@@ -213,7 +215,7 @@ def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
     ce_hi = ce0 + dce * (y_of_ce.shape[0] - 1)
 
     n_rec_max = n_steps // dec + 2  # + the sample at which a run stops early
-    rec = np.full((n_rec_max, N_REC), np.nan)
+    rec = np.full((N_REC, n_rec_max), np.nan).T  # column-major: each signal is contiguous
 
     y, yd, x3, s, sd = x_init[0], x_init[1], x_init[2], x_init[3], x_init[4]
     v_amp, q = x_init[5], x_init[6]
@@ -374,18 +376,22 @@ def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
             break
         # ---- plant over [t_k, t_k+1) ---------------------------------------------------------
         q_tick = q
-        for j_sub in range(n_sub):
-            if rig:
-                kk, ww = _row(tab_y0, tab_dy, n_tab, y)
-                Ce = _at(tab, kk, ww, C_CE)
-                Re = _at(tab, kk, ww, C_RE) * 1e-6  # kOhm -> kV/uA
+        # electrical side over n_sub substeps h = T / n_sub; Ce(y), Re(y) frozen over the sample
+        if rig:
+            kk, ww = _row(tab_y0, tab_dy, n_tab, y)
+            Ce = _at(tab, kk, ww, C_CE)
+            Re = _at(tab, kk, ww, C_RE) * 1e-6  # kOhm -> kV/uA
+            tau = Re * Ce
+            e_rc = math.exp(-h / tau)
+            dv_max = ilim * h / Ce  # current limit as a slew limit: |C dv/dt| <= I_lim
+            u_m = 0.0
+            for j_sub in range(n_sub):
                 # the probe is synthesised at the substep rate (a smooth sinusoid into the amplifier),
                 # the actuation voltage is held between control updates
                 v_tgt = v_cmd + probe_a * math.sin(probe_w * (t + (j_sub + 1) * h))
                 v_tgt = min(max(v_tgt, 0.0), vmax)
                 v0 = v_amp
                 v1 = v_tgt + (v0 - v_tgt) * e_amp  # first-order lag, exact over h
-                dv_max = ilim * h / Ce  # current limit as a slew limit: |C dv/dt| <= I_lim
                 if v1 - v0 > dv_max:
                     v1 = v0 + dv_max
                 elif v0 - v1 > dv_max:
@@ -393,27 +399,27 @@ def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
                 v1 = min(max(v1, 0.0), vmax)
                 v_amp = v1
                 # (33): q' = (v - q/Ce)/Re with v = v0 + sv t; exact over h
-                tau = Re * Ce
                 sv = (v1 - v0) / h
                 qp0 = Ce * (v0 - sv * tau)
                 qp1 = Ce * (v1 - sv * tau)
-                q = qp1 + (q - qp0) * math.exp(-h / tau)
-                u_m = (v0 * v0 + v0 * v1 + v1 * v1) / 3.0  # mean of v^2 over the substep
-            else:
-                u_m = v_in * v_in
-            # classical RK4 on [y, y', x3, s, s']
-            k1 = _rhs(tab_y0, tab_dy, tab, y, yd, x3, s, sd, u_m, F_m, fr, rig, acc, m_a, c_a, k_cell, c_cell)
-            k2 = _rhs(tab_y0, tab_dy, tab, y + 0.5 * h * k1[0], yd + 0.5 * h * k1[1], x3 + 0.5 * h * k1[2],
-                      s + 0.5 * h * k1[3], sd + 0.5 * h * k1[4], u_m, F_m, fr, rig, acc, m_a, c_a, k_cell, c_cell)
-            k3 = _rhs(tab_y0, tab_dy, tab, y + 0.5 * h * k2[0], yd + 0.5 * h * k2[1], x3 + 0.5 * h * k2[2],
-                      s + 0.5 * h * k2[3], sd + 0.5 * h * k2[4], u_m, F_m, fr, rig, acc, m_a, c_a, k_cell, c_cell)
-            k4 = _rhs(tab_y0, tab_dy, tab, y + h * k3[0], yd + h * k3[1], x3 + h * k3[2],
-                      s + h * k3[3], sd + h * k3[4], u_m, F_m, fr, rig, acc, m_a, c_a, k_cell, c_cell)
-            y += h / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-            yd += h / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-            x3 += h / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
-            s += h / 6.0 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
-            sd += h / 6.0 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+                q = qp1 + (q - qp0) * e_rc
+                u_m += (v0 * v0 + v0 * v1 + v1 * v1) / 3.0  # mean of v^2 over the substep
+            u_m /= n_sub
+        else:
+            u_m = v_in * v_in
+        # mechanics over [t_k, t_k+1): one classical RK4 step on [y, y', x3, s, s'] with u held
+        k1 = _rhs(tab_y0, tab_dy, tab, y, yd, x3, s, sd, u_m, F_m, fr, rig, acc, m_a, c_a, k_cell, c_cell)
+        k2 = _rhs(tab_y0, tab_dy, tab, y + 0.5 * T * k1[0], yd + 0.5 * T * k1[1], x3 + 0.5 * T * k1[2],
+                  s + 0.5 * T * k1[3], sd + 0.5 * T * k1[4], u_m, F_m, fr, rig, acc, m_a, c_a, k_cell, c_cell)
+        k3 = _rhs(tab_y0, tab_dy, tab, y + 0.5 * T * k2[0], yd + 0.5 * T * k2[1], x3 + 0.5 * T * k2[2],
+                  s + 0.5 * T * k2[3], sd + 0.5 * T * k2[4], u_m, F_m, fr, rig, acc, m_a, c_a, k_cell, c_cell)
+        k4 = _rhs(tab_y0, tab_dy, tab, y + T * k3[0], yd + T * k3[1], x3 + T * k3[2],
+                  s + T * k3[3], sd + T * k3[4], u_m, F_m, fr, rig, acc, m_a, c_a, k_cell, c_cell)
+        y += T / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+        yd += T / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+        x3 += T / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+        s += T / 6.0 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+        sd += T / 6.0 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
         if rig:
             i_dea = (q - q_tick) / T  # mean current over the period: the (anti-aliased) measured current
         k += 1

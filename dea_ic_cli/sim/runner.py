@@ -283,16 +283,17 @@ def _simulate(plant, profile, shaping, K, v_max_kV, force, sim, sensing, rig, mo
     logger.info("%s run: %.3g s simulated in %.3g s wall (%.0fx real time), status %s", mode, k_stop * T, wall,
                 k_stop * T / wall if wall > 0 else float("inf"), status_name)
     scheme = (f"acquisition/self-sensing {fs:g} Hz, control {fs / ctrl_div:g} Hz (ZOH), force loop "
-              f"{fs / force_div:g} Hz; mechanics by classical RK4 with {n_sub} substeps per acquisition "
-              f"sample (h = {T / n_sub * 1e6:.3g} us), amplifier as an exact first-order lag with current "
-              f"(slew) limit and RC circuit (33) by its exact exponential solution per substep; plant "
-              f"functions tabulated on {table.values.shape[0]} points, linear interpolation")
+              f"{fs / force_div:g} Hz; mechanics by one classical RK4 step per acquisition sample "
+              f"(h = {T * 1e6:.3g} us); probe, amplifier (exact first-order lag with current (slew) limit) and "
+              f"RC circuit (33) (exact exponential solution) on {n_sub} substeps of {T / n_sub * 1e6:.3g} us; "
+              f"plant functions tabulated on {table.values.shape[0]} points, linear interpolation")
     if not rig_mode:
         scheme = (f"control {fs / ctrl_div:g} Hz (ZOH), reference force ZOH at {fs:g} Hz; mechanics by "
-                  f"classical RK4 with {n_sub} substeps per {fs:g} Hz sample (h = {T / n_sub * 1e6:.3g} us); plant "
+                  f"one classical RK4 step per {fs:g} Hz sample (h = {T * 1e6:.3g} us); plant "
                   f"functions tabulated on {table.values.shape[0]} points, linear interpolation")
     return Trace(mode=mode, time_s=time_s, signals=signals, status=status_name, message=message,
-                 rates_hz=dict(acquisition=fs, control=fs / ctrl_div, force_loop=fs / force_div, plant=fs * n_sub),
+                 rates_hz=dict(acquisition=fs, control=fs / ctrl_div, force_loop=fs / force_div, plant=fs,
+                               electrical=fs * n_sub if rig_mode else 0.0),
                  decimate=dec, scheme=scheme, wall_s=wall)
 
 
