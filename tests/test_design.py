@@ -8,7 +8,7 @@ import pytest
 from dea_ic_cli.design import lmi
 from dea_ic_cli.design.conditions import lmi24, lmi27, normalisation_for
 from dea_ic_cli.design.synthesis import design_from_spec, grids, model_from_spec, reverify
-from dea_ic_cli.design.verify import hinf_norm, verify_design
+from dea_ic_cli.design.verify import hinf_norm
 from dea_ic_cli.model.augmented import build_augmented
 from dea_ic_cli.spec import parse_spec
 

@@ -20,7 +20,7 @@ from dea_ic_cli.sim import kernel as kn
 from dea_ic_cli.sim.runner import _simulate, compute_metrics, simulate
 from dea_ic_cli.sim.tables import interpolation_error, tabulate
 from dea_ic_cli.sim.trace import SIGNALS
-from dea_ic_cli.spec import ForceSpec, SensingSpec, load_spec, parse_spec
+from dea_ic_cli.spec import ForceSpec, SensingSpec, parse_spec
 
 SPECS = Path(__file__).resolve().parents[1] / "specs"
 PLANT = ReferencePlant()

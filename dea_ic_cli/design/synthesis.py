@@ -24,7 +24,7 @@ from ..model.shaping import ShapingFilter
 from ..model.statics import RegionCheck, profile_region_check, reachable_interval, unstable_band
 from ..spec import ForceSpec, LoadedSpec
 from .conditions import Normalisation, normalisation_for
-from .lmi import INFEASIBLE, SOLVED, Attempt, LmiSolution, solve_lmi
+from .lmi import INFEASIBLE, SOLVED, Attempt, solve_lmi
 from .verify import Verification, verify_design
 
 log = logging.getLogger(__name__)

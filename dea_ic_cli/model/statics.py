@@ -84,7 +84,7 @@ def desired_displacement(profile: Profile, f_N, y_range_mm: tuple[float, float])
         ks = np.flatnonzero(np.sign(h[:-1]) * np.sign(h[1:]) <= 0)
         if ks.size:  # the root closest to y0*
             k = ks[np.argmin(np.abs(y[ks] - profile.y0_star_mm))]
-            out[j] = brentq(lambda s: float(profile.static_force(np.array([s]))[0] - fj), y[k], y[k + 1])
+            out[j] = brentq(lambda s, fj=fj: float(profile.static_force(np.array([s]))[0] - fj), y[k], y[k + 1])
     return out
 
 
