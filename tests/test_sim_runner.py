@@ -203,3 +203,17 @@ def test_interaction_error_grows_with_the_force_frequency():
         trace, profile, dom = _run("fig8c", "ideal", 1.0 + 2.0 / f_hz, force=force)
         rms.append(compute_metrics(trace, profile, dom, warmup_s=1.0).rms_e_i_mm)
     assert rms[0] < rms[1] < rms[2]
+
+
+def test_velocity_estimator_option_selects_the_filter():
+    """The observer (default) and the filtered derivative give different controller inputs; both
+    track the true velocity in the mean on a quiet sine."""
+    loaded = experiment("fig8c")[0]
+    deriv = dataclasses.replace(loaded.spec.sensing, velocity_estimator="derivative")
+    a, _, _ = _run("fig8c", "rig", 0.5, true_feedback=True)
+    b, _, _ = _run("fig8c", "rig", 0.5, sensing=deriv, true_feedback=True)
+    assert not np.array_equal(a.signals["x2_hat"], b.signals["x2_hat"])
+    for tr in (a, b):
+        k = tr.time_s > 0.2
+        err = tr.signals["x2_hat"][k] - tr.signals["x2"][k]
+        assert abs(np.mean(err)) < 0.5  # mm/s; the sine moves the DEA at up to ~0.1 mm/s, noise averages out
