@@ -25,8 +25,6 @@ STORAGE_DECIMATION = 20
 
 SINE = ("fig8a", "fig8c", "fig9a", "fig9c", "identified")
 AM_SQUARE = ("fig8b", "fig8d", "fig9b", "fig9d")
-AM_SQUARE_RIG_SETTLING = ("fig8d", "fig9b", "fig9d")
-"""fig8b (k* = 0.013 N/mm) is excluded in rig mode: a known limitation (see test_sim_runner)."""
 MSD = ("fig10a", "fig10b", "fig10c")
 
 RMS_ERROR_SHARE_OF_STROKE = 0.10
@@ -94,8 +92,7 @@ def test_sine_experiments_follow_the_desired_curve(results, name):
 @pytest.mark.parametrize("name", AM_SQUARE)
 def test_am_square_error_settles_after_each_step(results, name):
     _, runs = _runs(results[0], name)
-    modes = ("ideal", "rig") if name in AM_SQUARE_RIG_SETTLING else ("ideal",)
-    for mode in modes:
+    for mode in ("ideal", "rig"):
         st = runs[mode].settling_times_s
         assert st.size >= 15 and np.all(np.isfinite(st)) and st.max() < SETTLING_LIMIT_S, (mode, st)
 

@@ -79,14 +79,8 @@ def test_sine_stays_on_the_desired_curve(name, mode):
     assert m.saturation_share == 0.0
 
 
-SOFT_RIG_XFAIL = pytest.mark.xfail(strict=True, reason=(
-    "known limitation: on the k* = 0.013 N/mm spring the force on the DEA fluctuates by ~1 mN in the rig "
-    "(force loop, load-cell contact), which alone moves the desired y* by ~77 um, about the 5 % band; "
-    "e_i (50 ms mean) crosses the band for up to ~1 s after a step instead of settling in < 0.5 s"))
-
-
 @pytest.mark.parametrize("name,mode", [("fig8b", "ideal"), ("fig8d", "ideal"), ("fig8d", "rig"), ("fig9d", "rig"),
-                                       pytest.param("fig8b", "rig", marks=SOFT_RIG_XFAIL)])
+                                       ("fig8b", "rig")])
 def test_am_square_settles_after_each_step(name, mode):
     trace, profile, dom = _run(name, mode, 8.0)
     loaded = experiment(name)[0]
