@@ -72,7 +72,6 @@ def check_spec_fresh(loaded: LoadedSpec, stored_design, force: bool) -> str | No
 @dataclass
 class SimulateOutcome:
     exp: Experiment
-    designed_first: bool
     notes: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     metrics: dict = field(default_factory=dict)
@@ -90,11 +89,10 @@ def simulate_step(exp: Experiment, out: Path, modes: list[str] | None = None, fo
     from .provenance import code_version
     from .sim.runner import compute_metrics, simulate
 
-    outcome = SimulateOutcome(exp, designed_first=False)
+    outcome = SimulateOutcome(exp)
     if not exp.design_path.exists():
         if exp.spec_path is None:
             raise UsageError(f"{exp.results_dir}: no design.h5 and no spec to design from")
-        outcome.designed_first = True
         outcome.notes.append(f"no design for {exp.name} yet: designing first")
         _, d, _ = design_step(exp.spec_path, out)
         raise_for_design_status(d.status, d.advice)

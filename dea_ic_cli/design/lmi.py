@@ -64,14 +64,6 @@ class LmiSolution:
     attempts: list[Attempt] = field(default_factory=list)
     build_s: float = 0.0
 
-    @property
-    def solve_s(self) -> float:
-        return float(sum(a.solve_s for a in self.attempts))
-
-    @property
-    def final_status(self) -> str:
-        return self.attempts[-1].status if self.attempts else "not run"
-
 
 def _layout(m: int):
     iu = np.triu_indices(m)
