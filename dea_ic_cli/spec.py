@@ -186,6 +186,9 @@ class SimulationSpec:
     acquisition_rate_hz: float = _f(20000.0, lo=1000)
     control_rate_hz: float = _f(5000.0, lo=100)
     force_loop_rate_hz: float = _f(2000.0, lo=100)
+    control_delay_samples: int = _f(1, lo=0, hi=8, doc="computation delay of the interaction controller in control "
+                                                         "periods: u computed at one control sample is applied from "
+                                                         "the next (1) or later; 0: immediately")
     plant_substeps: int = _f(4, lo=1, hi=64, doc="electrical substeps (probe, amplifier, RC circuit) per "
                                                   "acquisition sample; the mechanics take one RK4 step per sample")
     decimate: int = _f(1, lo=1, doc="store every n-th 20 kHz sample (storage only)")

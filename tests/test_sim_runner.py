@@ -211,3 +211,16 @@ def test_velocity_estimator_option_selects_the_filter():
         k = tr.time_s > 0.2
         rms.append(float(np.sqrt(np.mean((tr.signals["x2_hat"][k] - tr.signals["x2"][k]) ** 2))))
     assert rms[0] < rms[1]
+
+
+@pytest.mark.parametrize("delay", [0, 1, 3])
+def test_computation_delay_applies_u_that_many_control_periods_later(delay):
+    # the delay line of the kernel: the u applied from control sample j on is the clamped u_raw
+    # computed at control sample j - delay (ideal mode: u_raw never saturates on this spec)
+    trace, _, _ = _run("fig8c", "ideal", 0.05, control_delay_samples=delay)
+    ctrl = int(round(trace.rates_hz["acquisition"] / trace.rates_hz["control"]))
+    u, u_raw = trace.signals["u"][::ctrl], trace.signals["u_raw"][::ctrl]
+    assert np.all(trace.signals["saturated"] == 0.0)
+    np.testing.assert_allclose(u[delay + 1:], u_raw[1:u.size - delay], rtol=0, atol=1e-12)
+    if delay:
+        assert not np.allclose(u[1:], u_raw[1:], rtol=0, atol=1e-9)

@@ -9,8 +9,10 @@ Multirate schedule (all periods are integer multiples of the acquisition period 
     k % force_div == 0 (force loop, 2 kHz)
       rig: sample the load cell (+ noise); PID + feedforward -> motor force (held)
     k % ctrl_div == 0 (interaction control, 5 kHz)
-      e_i (11) from the profile (8), u = -K x_m (18), clamp, v = sqrt(u); x_s (12) with
-      back-calculation anti-windup; msd profile states (10) by their exact ZOH discretisation
+      e_i (11) from the profile (8), u = -K x_m (18), clamp; x_s (12) with back-calculation
+      anti-windup; msd profile states (10) by their exact ZOH discretisation; the clamped u enters
+      a delay line of n_delay control periods (computation delay) and the value leaving it is
+      applied, v = sqrt(u), held until the next control sample
     every tick
       amplifier input v_in = clamp(v_cmd + probe, 0, v_max) held over [t_k, t_k+1)
       electrical side over [t_k, t_k+1): n_sub substeps h = T / n_sub, Ce(y) and Re(y) frozen
@@ -129,7 +131,7 @@ def _rhs(tab_y0, tab_dy, tab, y, yd, x3, s, sd, u, F_m, f_ext, rig, acc, m_a, c_
 def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
                tab_y0, tab_dy, tab, ce0, dce, y_of_ce,
                K, n_i, Ad, Bd_f, Bd_y0, par, f_ref, noise_v, noise_i, noise_f,
-               sos, zi_v, zi_i, x_init, theta0, P0, ctl_init, true_feedback):
+               sos, zi_v, zi_i, x_init, theta0, P0, ctl_init, true_feedback, n_delay):
     """Run the experiment; see the module notes for the schedule.
 
     Parameters
@@ -162,7 +164,7 @@ def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
     theta0, P0 : (2,), (2, 2)
         Initial RLS state.
     ctl_init : (4,)
-        [x_i1, x_i2, f_meas0, unused].
+        [x_i1, x_i2, f_meas0, u0]; u0 (kV^2) fills the delay line at the start.
     true_feedback : bool
         Rig mode only: feed the controller the true y and dy/dt instead of the self-sensed ones
         (sensing still runs and y_hat, x2_hat are recorded).  Used to isolate the force loop when measuring its
@@ -237,7 +239,9 @@ def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
     pid_I = 0.0
     pid_e_prev = 0.0
     j_force = 0
-    u = 0.0
+    u = ctl_init[3]
+    u_pipe = np.full(max(n_delay, 1), ctl_init[3])  # delay line of computed, clamped u (kV^2)
+    i_pipe = 0
     u_raw = 0.0
     v_cmd = 0.0
     sat = 0.0
@@ -310,13 +314,19 @@ def run_kernel(rig, n_steps, T, n_sub, ctrl_div, force_div, dec,
             u_raw = -K[0] * xs - K[n_m - 2] * y_c - K[n_m - 1] * v_c  # (18)
             if n_i > 0:
                 u_raw -= K[1] * xi1 + K[2] * xi2
-            u = min(max(u_raw, ulo), uhi)
-            sat = 1.0 if u != u_raw else 0.0
-            v_cmd = math.sqrt(u)
+            u_new = min(max(u_raw, ulo), uhi)
+            sat = 1.0 if u_new != u_raw else 0.0
             # (12) with A_s = 0, B_s = 1, plus back-calculation: for u = -K x_m the term
             # -(k_aw / K_s)(u_sat - u_raw) makes u_raw relax towards u_sat at the rate k_aw.
-            aw = (kaw / K[0]) * (u - u_raw) if K[0] != 0.0 else 0.0
+            aw = (kaw / K[0]) * (u_new - u_raw) if K[0] != 0.0 else 0.0
             xs += Tc * (e_i - aw)
+            if n_delay > 0:  # computation delay: apply the value computed n_delay periods ago
+                u = u_pipe[i_pipe]
+                u_pipe[i_pipe] = u_new
+                i_pipe = (i_pipe + 1) % n_delay
+            else:
+                u = u_new
+            v_cmd = math.sqrt(u)
             if n_i > 0:
                 n1 = Ad[0, 0] * xi1 + Ad[0, 1] * xi2 + Bd_f[0] * f_meas + Bd_y0[0] * y0s  # (10)
                 n2 = Ad[1, 0] * xi1 + Ad[1, 1] * xi2 + Bd_f[1] * f_meas + Bd_y0[1] * y0s

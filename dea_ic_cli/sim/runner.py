@@ -210,7 +210,7 @@ def _simulate(plant, profile, shaping, K, v_max_kV, force, sim, sensing, rig, mo
     k_cell = rig.load_cell_stiffness_N_per_mm
     s0 = y0 - max(f0, 0.0) / k_cell
     x_init = np.array([y0, 0.0, x3_0, s0, 0.0, v0, Ce0 * v0, xs0, f0])
-    ctl_init = np.array([xi0[0], xi0[1], f0, 0.0])
+    ctl_init = np.array([xi0[0], xi0[1], f0, u0])
 
     # -- self-sensing -----------------------------------------------------------------------------
     bp = design_bandpass(sensing.bandpass_low_hz, sensing.bandpass_high_hz, fs)
@@ -263,7 +263,7 @@ def _simulate(plant, profile, shaping, K, v_max_kV, force, sim, sensing, rig, mo
         rig_mode, n_steps, T, n_sub, ctrl_div, force_div, dec,
         table.y0_mm, table.dy_mm, table.values, cal.Ce0_nF, cal.dCe_nF, cal.y_of_Ce_mm,
         K, profile.n_i, Ad, Bd_f, Bd_y0, par, f_ref, noise_v, noise_i, noise_f,
-        bp.sos, zi_v, zi_i, x_init, theta0, P0, ctl_init, bool(true_feedback))
+        bp.sos, zi_v, zi_i, x_init, theta0, P0, ctl_init, bool(true_feedback), int(sim.control_delay_samples))
     wall = time.perf_counter() - t_wall
 
     time_s = np.arange(n_rec) * (dec * T)
@@ -282,13 +282,15 @@ def _simulate(plant, profile, shaping, K, v_max_kV, force, sim, sensing, rig, mo
         logger.warning("%s run stopped: %s", mode, message)
     logger.info("%s run: %.3g s simulated in %.3g s wall (%.0fx real time), status %s", mode, k_stop * T, wall,
                 k_stop * T / wall if wall > 0 else float("inf"), status_name)
-    scheme = (f"acquisition/self-sensing {fs:g} Hz, control {fs / ctrl_div:g} Hz (ZOH), force loop "
+    scheme = (f"acquisition/self-sensing {fs:g} Hz, control {fs / ctrl_div:g} Hz (ZOH, computation delay "
+              f"{sim.control_delay_samples} control period(s)), force loop "
               f"{fs / force_div:g} Hz; mechanics by one classical RK4 step per acquisition sample "
               f"(h = {T * 1e6:.3g} us); probe, amplifier (exact first-order lag with current (slew) limit) and "
               f"RC circuit (33) (exact exponential solution) on {n_sub} substeps of {T / n_sub * 1e6:.3g} us; "
               f"plant functions tabulated on {table.values.shape[0]} points, linear interpolation")
     if not rig_mode:
-        scheme = (f"control {fs / ctrl_div:g} Hz (ZOH), reference force ZOH at {fs:g} Hz; mechanics by "
+        scheme = (f"control {fs / ctrl_div:g} Hz (ZOH, computation delay {sim.control_delay_samples} control "
+                  f"period(s)), reference force ZOH at {fs:g} Hz; mechanics by "
                   f"one classical RK4 step per {fs:g} Hz sample (h = {T * 1e6:.3g} us); plant "
                   f"functions tabulated on {table.values.shape[0]} points, linear interpolation")
     return Trace(mode=mode, time_s=time_s, signals=signals, status=status_name, message=message,
