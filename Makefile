@@ -7,26 +7,33 @@ OUT    ?= results
 SPEC   ?= specs/fig8a.yaml
 JOBS   ?= $(shell nproc 2>/dev/null || echo 2)
 
-.PHONY: help setup demo test bench all docs clean
+.PHONY: help setup demo test test-fast lint bench all docs clean
 
 help:  ## list the targets
-	@grep -E '^[a-z]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | expand -t 10
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | expand -t 11
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet -e '.[test,dev]'
 	touch $(STAMP)
 
-setup: $(STAMP)  ## create .venv and install dea-ic with its test extras
+setup: $(STAMP)  ## create .venv and install dea-ic with its test and lint tools
 
 demo: $(STAMP)  ## design, simulate and report the default spec (SPEC=specs/fig8a.yaml)
 	$(BIN)/dea-ic design $(SPEC) --out $(OUT)
 	$(BIN)/dea-ic simulate --out $(OUT)
 	$(BIN)/dea-ic report --out $(OUT)
 
-test: $(STAMP)  ## run the test suite
+test: $(STAMP)  ## run the whole test suite (what CI runs)
 	$(BIN)/python -m pytest -q
+
+test-fast: $(STAMP)  ## the inner loop: every test not marked slow
+	$(BIN)/python -m pytest -q -m "not slow"
+
+lint: $(STAMP)  ## ruff on the package and tests, mypy on the core (model, design, sim, sensing)
+	$(BIN)/ruff check dea_ic_cli tests docs benchmarks
+	$(BIN)/mypy
 
 bench: $(STAMP)  ## design and simulation benchmarks -> benchmarks/out/
 	$(BIN)/python benchmarks/bench_design.py
@@ -35,8 +42,9 @@ bench: $(STAMP)  ## design and simulation benchmarks -> benchmarks/out/
 all: $(STAMP)  ## design -> simulate -> report every spec in specs/ (skips up-to-date results)
 	$(BIN)/dea-ic batch specs --out $(OUT) --jobs $(JOBS)
 
-docs: $(STAMP)  ## regenerate the key tables of docs/spec.md from the spec dataclasses
+docs: $(STAMP)  ## regenerate the tables of docs/spec.md and docs/hdf5.md from the dataclasses
 	$(BIN)/python docs/build_spec_doc.py
+	$(BIN)/python docs/build_hdf5_doc.py
 
 clean:  ## remove generated results and benchmark outputs (not the venv)
 	rm -rf $(OUT) benchmarks/out

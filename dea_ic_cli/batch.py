@@ -1,9 +1,11 @@
 """Batch reruns: design -> simulate -> report for every spec of a folder, in parallel processes,
 skipping results that are up to date, ending with a summary table (Markdown and CSV).
 
-Up to date means: design.h5 records this spec's SHA-256 and this code version; simulation.h5
-records the SHA-256 of that design.h5, this spec and this code version; traces.h5 is newer than
-simulation.h5.  One failing spec does not stop the others.
+Up to date is decided by content (:mod:`dea_ic_cli.identity`): a step is skipped when the
+results folder's manifest records that it was made from the same key (spec values after
+defaults, force CSV, code version; for simulate and report also the design's content hash) and
+every file it wrote is still there with the same bytes.  A damaged or replaced traces.h5 or PNG
+reruns its step.  One failing spec does not stop the others.
 """
 
 from __future__ import annotations
@@ -16,8 +18,12 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .errors import DeaIcError
+
+if TYPE_CHECKING:
+    from .sim.trace import Metrics
 
 COLUMNS = ("spec", "design", "gamma", "worst_lmi_margin", "rms_e_i_ideal_mm", "rms_e_i_rig_mm",
            "settling_rig_s", "sensing_rms_mm", "peak_v_kV", "steps", "wall_s", "error")
@@ -52,9 +58,9 @@ def _limit_threads() -> None:
 
 def run_one(spec_path: str, out: str, force: bool) -> Row:
     """The whole chain for one spec, skipping up-to-date steps; never raises."""
-    from .io.hdf5 import read_design, read_simulation
+    from .identity import report_key, simulation_key, spec_identity, step_is_current
+    from .io.hdf5 import read_design, read_metrics
     from .pipeline import design_step, raise_for_design_status, raise_if_aborted, report_step, simulate_step
-    from .provenance import code_version
     from .spec import load_spec
     from .workspace import experiment_for_spec
 
@@ -66,28 +72,25 @@ def run_one(spec_path: str, out: str, force: bool) -> Row:
         loaded = load_spec(path)
         row.spec = loaded.name
         exp = experiment_for_spec(loaded, out_p)
-        cv = code_version()
-        sd = read_design(exp.design_path) if exp.design_path.exists() else None
-        if force or sd is None or sd.spec_sha256 != loaded.sha256 or sd.code_version != cv:
+        inputs = spec_identity(loaded)
+        if force or step_is_current(exp.results_dir, "design", inputs.design_key) is not None:
             design_step(path, out_p)
-            sd = read_design(exp.design_path)
             done.append("design")
-        row.design = sd.status
-        row.gamma = sd.gamma if sd.gamma is not None else math.nan
-        if sd.lmi24_max_eig_dense is not None:
-            row.worst_lmi_margin = float(-sd.lmi24_max_eig_dense.max())
-        raise_for_design_status(sd.status, sd.advice)
-        ss = read_simulation(exp.simulation_path) if exp.simulation_path.exists() else None
-        if (force or ss is None or ss.design_sha256 != sd.file_sha256 or ss.spec_sha256 != loaded.sha256
-                or ss.code_version != cv):
+        df = read_design(exp.design_path)
+        d = df.design
+        row.design = str(d.status)
+        row.gamma = d.gamma if d.gamma is not None else math.nan
+        if d.verification is not None:
+            row.worst_lmi_margin = d.verification.worst_lmi_margin
+        raise_for_design_status(d.status, d.advice)
+        sim_key = simulation_key(inputs, df.design_sha256, loaded.spec.simulation.modes)
+        if force or step_is_current(exp.results_dir, "simulate", sim_key) is not None:
             res = simulate_step(exp, out_p, force=False)
-            ss = read_simulation(exp.simulation_path)
             done.append("simulate")
-            _fill_metrics(row, ss)
+            _fill_metrics(row, res.metrics)
             raise_if_aborted(res)
-        _fill_metrics(row, ss)
-        if (force or "simulate" in done or not exp.traces_path.exists()
-                or exp.traces_path.stat().st_mtime < exp.simulation_path.stat().st_mtime):
+        _fill_metrics(row, read_metrics(exp.traces_path))
+        if force or step_is_current(exp.results_dir, "report", report_key(df.design_sha256, sim_key)) is not None:
             report_step(exp, force=False)
             done.append("report")
     except DeaIcError as exc:
@@ -99,16 +102,14 @@ def run_one(spec_path: str, out: str, force: bool) -> Row:
     return row
 
 
-def _fill_metrics(row: Row, ss) -> None:
-    if ss is None:
-        return
-    ideal, rig = ss.runs.get("ideal"), ss.runs.get("rig")
-    if ideal is not None and ideal.metrics:
-        row.rms_e_i_ideal_mm = float(ideal.metrics.get("rms_e_i_mm", math.nan))
-    if rig is not None and rig.metrics:
-        row.rms_e_i_rig_mm = float(rig.metrics.get("rms_e_i_mm", math.nan))
-        row.sensing_rms_mm = float(rig.metrics.get("sensing_rms_mm", math.nan))
-        row.peak_v_kV = float(rig.metrics.get("peak_v_kV", math.nan))
+def _fill_metrics(row: Row, metrics: dict[str, Metrics]) -> None:
+    ideal, rig = metrics.get("ideal"), metrics.get("rig")
+    if ideal is not None:
+        row.rms_e_i_ideal_mm = ideal.rms_e_i_mm
+    if rig is not None:
+        row.rms_e_i_rig_mm = rig.rms_e_i_mm
+        row.sensing_rms_mm = rig.sensing_rms_mm
+        row.peak_v_kV = rig.peak_v_kV
         st = [s for s in rig.settling_times_s if math.isfinite(s)]
         row.settling_rig_s = max(st) if st else math.nan
 

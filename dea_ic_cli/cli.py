@@ -18,12 +18,12 @@ code  meaning
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import sys
 import traceback
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -105,14 +105,13 @@ def validate(spec: Path = typer.Argument(..., help="Spec file (YAML).")):
 def _design_summary(d, exp: Experiment) -> dict:
     v = d.verification
     return {
-        "spec": exp.name, "status": d.status, "K": None if d.K is None else [float(k) for k in d.K],
+        "spec": exp.name, "status": str(d.status), "K": None if d.K is None else [float(k) for k in d.K],
         "state_names": list(d.state_names), "state_units": list(d.state_units),
         "gamma": d.gamma, "norm_KW": d.norm_KW, "lambda": d.lam,
         "worst_lmi_margin": None if v is None else v.worst_lmi_margin,
         "hinf_max": None if v is None else float(v.hinf_dense.max()),
         "spectral_abscissa_max": None if v is None else float(v.spectral_abscissa_dense.max()),
-        "checks": [] if v is None else [dict(name=c.name, value=c.value, relation=c.relation, limit=c.limit,
-                                             passed=c.passed, where_y_mm=c.where_y_mm) for c in v.checks],
+        "checks": [] if v is None else [dataclasses.asdict(c) for c in v.checks],
         "warnings": list(d.warnings), "advice": d.advice, "timings_s": d.timings_s,
         "solver_attempts": [dict(solver=a.solver, settings=a.settings, status=a.status, seconds=a.solve_s)
                             for a in d.attempts],
@@ -174,11 +173,12 @@ def verify(design_file: Path = typer.Argument(..., help="A design.h5 written by 
         from .io.hdf5 import read_design
         from .spec import parse_spec
 
-        sd = read_design(design_file)
-        if sd.K is None or sd.P1 is None:
-            raise NumericalError(f"{design_file}: holds no certificate (status {sd.status})")
-        loaded = parse_spec(sd.spec_text)
-        ver = reverify(loaded, sd.normalisation(), sd.P1, sd.P2, sd.Y, sd.K, sd.gamma, sd.lam, sd.W)
+        df = read_design(design_file)
+        d = df.design
+        if d.K is None or d.P1 is None:
+            raise NumericalError(f"{design_file}: holds no certificate (status {d.status})")
+        loaded = parse_spec(df.spec.text)
+        ver = reverify(loaded, d.normalisation, d.P1, d.P2, d.Y, d.K, d.gamma, d.lam, d.W)
         for c in ver.checks:
             typer.echo(f"  {c.describe()}")
         if not ver.passed:
@@ -187,7 +187,7 @@ def verify(design_file: Path = typer.Argument(..., help="A design.h5 written by 
     _run(go)
 
 
-def _targets(target: Optional[str], all_: bool, out: Path) -> list[Experiment]:
+def _targets(target: str | None, all_: bool, out: Path) -> list[Experiment]:
     from .workspace import all_experiments
     if all_:
         if target is not None:
@@ -200,12 +200,12 @@ def _targets(target: Optional[str], all_: bool, out: Path) -> list[Experiment]:
 
 
 @app.command()
-def simulate(target: Optional[str] = typer.Argument(None, help="Spec file or results folder; default: the current experiment."),
+def simulate(target: str | None = typer.Argument(None, help="Spec file or results folder; default: the current experiment."),
              all_: bool = typer.Option(False, "--all", help="Every experiment under --out."),
-             mode: Optional[str] = typer.Option(None, "--mode", help="ideal or rig (default: the spec's modes, both)."),
+             mode: str | None = typer.Option(None, "--mode", help="ideal or rig (default: the spec's modes, both)."),
              out: Path = typer.Option(DEFAULT_OUT, "--out", help="Results root."),
              force: bool = typer.Option(False, "--force", help="Use a design even if the spec changed since.")):
-    """Emulate the experiment (ideal and rig modes) against the stored design; writes simulation.h5.
+    """Emulate the experiment (ideal and rig modes) against the stored design; writes traces.h5.
 
     Example: dea-ic design specs/fig8a.yaml && dea-ic simulate
     """
@@ -221,7 +221,7 @@ def simulate(target: Optional[str] = typer.Argument(None, help="Spec file or res
             for w in res.warnings:
                 typer.echo(f"warning: {w}", err=True)
             _print_metrics(res)
-            typer.echo(f"  -> {exp.simulation_path}")
+            typer.echo(f"  -> {exp.traces_path}")
             raise_if_aborted(res)
     _run(go)
 
@@ -239,11 +239,11 @@ def _print_metrics(res) -> None:
 
 
 @app.command()
-def report(target: Optional[str] = typer.Argument(None, help="Spec file or results folder; default: the current experiment."),
+def report(target: str | None = typer.Argument(None, help="Spec file or results folder; default: the current experiment."),
            all_: bool = typer.Option(False, "--all", help="Every experiment under --out."),
            out: Path = typer.Option(DEFAULT_OUT, "--out", help="Results root."),
            force: bool = typer.Option(False, "--force", help="Report even if the results are stale.")):
-    """Write the figures (PNG) and traces.h5 from the stored results; never recomputes.
+    """Write the figures (PNG) from design.h5 and traces.h5; never recomputes.
 
     Example: dea-ic report results/fig8a
     """
@@ -256,6 +256,7 @@ def report(target: Optional[str] = typer.Argument(None, help="Spec file or resul
                 typer.echo(f"note: {n}", err=True)
             for p in res.paths:
                 typer.echo(f"  {p}")
+            typer.echo(f"  {exp.traces_path} (the traces and the design they used, written by simulate)")
     _run(go)
 
 

@@ -12,12 +12,11 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+import re
 import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-
-import re
 
 import yaml
 
@@ -192,6 +191,9 @@ class SimulationSpec:
     plant_substeps: int = _f(4, lo=1, hi=64, doc="electrical substeps (probe, amplifier, RC circuit) per "
                                                   "acquisition sample; the mechanics take one RK4 step per sample")
     decimate: int = _f(1, lo=1, doc="store every n-th 20 kHz sample (storage only)")
+    storage_dtype: str = _f("float64", choices=("float64", "float32"),
+                            doc="precision of the stored signals (time_s stays float64; metrics are computed "
+                                "before storage); float32 halves the traces file")
 
 
 @dataclass(frozen=True)

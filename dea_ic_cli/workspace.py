@@ -1,8 +1,9 @@
-"""Where an experiment's results live, which experiment is current, and whether a chain of
-results is stale.  Paths and hashes only; no file formats beyond a small JSON pointer.
+"""Where an experiment's results live and which experiment is current.  Paths only; whether a
+result is stale is decided in :mod:`dea_ic_cli.identity`.
 
-Layout: ``<out>/<spec-name>/design.h5``, ``simulation.h5``, ``traces.h5``, ``figures/*.png``;
-the current experiment is recorded in ``<out>/.current`` (JSON: spec path and results folder).
+Layout: ``<out>/<spec-name>/design.h5``, ``traces.h5``, ``figures/*.png`` and ``manifest.json``
+(what each step was made from, see :mod:`dea_ic_cli.identity`); the current experiment is
+recorded in ``<out>/.current`` (JSON: spec path and results folder).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from .spec import LoadedSpec, load_spec
 
 DEFAULT_OUT = Path("results")
 CURRENT_FILE = ".current"
-DESIGN_FILE, SIMULATION_FILE, TRACES_FILE, FIGURES_DIR = "design.h5", "simulation.h5", "traces.h5", "figures"
+DESIGN_FILE, TRACES_FILE, FIGURES_DIR = "design.h5", "traces.h5", "figures"
 
 
 @dataclass(frozen=True)
@@ -34,10 +35,6 @@ class Experiment:
     @property
     def design_path(self) -> Path:
         return self.results_dir / DESIGN_FILE
-
-    @property
-    def simulation_path(self) -> Path:
-        return self.results_dir / SIMULATION_FILE
 
     @property
     def traces_path(self) -> Path:

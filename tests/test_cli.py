@@ -5,136 +5,164 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import time
-from pathlib import Path
 
 import h5py
 import pytest
-from typer.testing import CliRunner
+from conftest import FAST_DESIGN, run_cli, write_spec
 
-from dea_ic_cli.cli import app
-
-ROOT = Path(__file__).resolve().parents[1]
-FAST_DESIGN = "design: {grid_points: 12}\n"
 SHORT_RUN = "simulation: {duration_s: 1.5, warmup_s: 0.5}\n"
+FLOW_SPEC = (FAST_DESIGN + SHORT_RUN + "profile: {k_star_N_per_mm: 0.2}\n"
+             "force: {kind: sine, frequency_hz: 1.0, mean_N: 0.04, amplitude_N: 0.02}\n")
 
 
-def run(args, cwd: Path):
-    """Invoke the CLI in ``cwd`` and return (exit code, stdout, stderr)."""
-    import os
-
-    old = os.getcwd()
-    os.chdir(cwd)
-    try:
-        res = CliRunner().invoke(app, args, catch_exceptions=False)
-    finally:
-        os.chdir(old)
-    return res.exit_code, res.stdout, res.stderr
-
-
-def write(tmp: Path, name: str, text: str) -> Path:
-    p = tmp / f"{name}.yaml"
-    p.write_text(text)
-    return p
-
-
-def test_no_subcommand_prints_help(tmp_path):
-    code, out, _ = run([], tmp_path)
-    assert "design" in out and "simulate" in out and "report" in out and code in (0, 2)
-    code, out, _ = run(["--version"], tmp_path)
-    assert code == 0 and out.startswith("dea-ic ")
+def test_no_subcommand_prints_help_as_a_usage_error(tmp_path):
+    res = run_cli([], tmp_path)
+    # no subcommand is a usage error for click (exit 2, the code docs/cli.md gives to usage errors)
+    assert res.code == 2
+    assert "design" in res.out and "simulate" in res.out and "report" in res.out
+    res = run_cli(["--version"], tmp_path)
+    assert res.code == 0 and res.out.startswith("dea-ic ")
 
 
 @pytest.mark.parametrize("cmd", ["validate", "design", "verify", "simulate", "report", "batch"])
 def test_every_subcommand_has_help_with_an_example(cmd, tmp_path):
-    code, out, _ = run([cmd, "--help"], tmp_path)
-    assert code == 0 and "Example: dea-ic" in out
+    res = run_cli([cmd, "--help"], tmp_path)
+    assert res.code == 0 and "Example: dea-ic" in res.out
 
 
 def test_bad_spec_is_one_line_exit_2_and_writes_nothing(tmp_path):
-    spec = write(tmp_path, "bad", "profile: {kind: linaer}\n")
-    code, out, err = run(["design", str(spec)], tmp_path)
-    assert code == 2
-    lines = [ln for ln in err.splitlines() if ln.strip()]
+    spec = write_spec(tmp_path, "bad", "profile: {kind: linaer}\n")
+    res = run_cli(["design", str(spec)], tmp_path)
+    assert res.code == 2
+    lines = [ln for ln in res.err.splitlines() if ln.strip()]
     assert lines == [f"error: {spec}: profile.kind: 'linaer' is not one of linear, softening, stiffening, msd"]
-    assert "Traceback" not in out + err
+    assert "Traceback" not in res.out + res.err
     assert not (tmp_path / "results" / "bad").exists()
 
 
+@pytest.mark.slow
 def test_bad_spec_through_the_console_script(tmp_path):
     """The installed entry point, as a user runs it: exit 2, one line on stderr, no traceback."""
-    spec = write(tmp_path, "bad", "design: {grid_points: many}\n")
+    spec = write_spec(tmp_path, "bad", "design: {grid_points: many}\n")
     res = subprocess.run([sys.executable, "-m", "dea_ic_cli.cli", "validate", str(spec)], cwd=tmp_path,
-                         capture_output=True, text=True)
+                         capture_output=True, text=True, check=False)
     assert res.returncode == 2
     assert res.stderr.strip().splitlines() == [f"error: {spec}: design.grid_points: 'many' is not a number "
                                                "(an integer is required)"]
 
 
 def test_design_writes_verified_design_and_json(tmp_path):
-    spec = write(tmp_path, "lin", FAST_DESIGN + "profile: {k_star_N_per_mm: 0.2}\n")
-    code, out, err = run(["design", str(spec), "--json"], tmp_path)
-    assert code == 0, err
-    summary = json.loads(out)
+    spec = write_spec(tmp_path, "lin", FAST_DESIGN + "profile: {k_star_N_per_mm: 0.2}\n")
+    res = run_cli(["design", str(spec), "--json"], tmp_path)
+    assert res.code == 0, res.err
+    summary = json.loads(res.out)
     assert summary["status"] == "designed" and len(summary["K"]) == 3
-    assert all(c["passed"] for c in summary["checks"])
+    assert [c["passed"] for c in summary["checks"]] == [True] * 8
     f = tmp_path / "results" / "lin" / "design.h5"
     with h5py.File(f) as h5:
-        assert h5["design/K"].attrs["units"] is not None
+        assert h5["design/K"].attrs["units"] == "kV^2 per unit of each x_m entry (K_element_units)"
+        assert list(h5["design"].attrs["state_units"]) == ["mm s", "mm", "mm/s"]
     assert not list(f.parent.glob(".*tmp*"))  # no temporary file left behind
-    code, out, _ = run(["verify", str(f)], tmp_path)
-    assert code == 0 and "certificate verified" in out
+    res = run_cli(["verify", str(f)], tmp_path)
+    assert res.code == 0 and "certificate verified (8 checks passed)" in res.out
 
 
 def test_infeasible_design_exits_3(tmp_path):
-    spec = write(tmp_path, "hard", FAST_DESIGN + "shaping: {M_s: 0.8}\n")
-    code, out, err = run(["design", str(spec)], tmp_path)
-    assert code == 3
-    assert err.strip().splitlines()[-1].startswith("error: design infeasible: the smallest lambda")
-    assert "INFEASIBLE" in out
+    spec = write_spec(tmp_path, "hard", FAST_DESIGN + "shaping: {M_s: 0.8}\n")
+    res = run_cli(["design", str(spec)], tmp_path)
+    assert res.code == 3
+    assert res.err.strip().splitlines()[-1].startswith("error: design infeasible: the smallest lambda")
+    assert "INFEASIBLE" in res.out
 
 
 def test_simulate_without_current_experiment_exits_2(tmp_path):
-    code, _, err = run(["simulate"], tmp_path)
-    assert code == 2 and "run 'dea-ic design SPEC' first" in err
-    code, _, err = run(["report"], tmp_path)
-    assert code == 2 and "run 'dea-ic design SPEC' first" in err
+    for cmd in ("simulate", "report"):
+        res = run_cli([cmd], tmp_path)
+        assert res.code == 2 and "run 'dea-ic design SPEC' first" in res.err
 
 
+def test_a_results_file_of_the_previous_format_is_exit_6(tmp_path):
+    spec = write_spec(tmp_path, "old", FAST_DESIGN)
+    (tmp_path / "results" / "old").mkdir(parents=True)
+    with h5py.File(tmp_path / "results" / "old" / "design.h5", "w") as h5:
+        h5.attrs["format"], h5.attrs["format_version"] = "dea-ic/design", 1
+    res = run_cli(["simulate", str(spec)], tmp_path)
+    assert res.code == 6
+    assert res.err.strip().splitlines() == ["error: results/old/design.h5: results format 1 "
+                                            "(written by an older dea-ic) is not read by this version (format 2); "
+                                            "rerun 'dea-ic design SPEC'"]
+
+
+@pytest.mark.slow
 def test_three_command_flow_and_stale_chain(tmp_path):
-    """The README quick start on a shortened spec: design, then simulate and report without arguments."""
-    spec = write(tmp_path, "flow", FAST_DESIGN + SHORT_RUN + "profile: {k_star_N_per_mm: 0.2}\n"
-                 "force: {kind: sine, frequency_hz: 1.0, mean_N: 0.04, amplitude_N: 0.02}\n")
-    code, out, err = run(["design", str(spec)], tmp_path)
-    assert code == 0, err
-    assert "now current" in out
-    code, out, err = run(["simulate"], tmp_path)
-    assert code == 0, err
-    assert "experiment: flow (current)" in out
-    code, out, err = run(["report"], tmp_path)
-    assert code == 0, err
-    res = tmp_path / "results" / "flow"
-    pngs = sorted(p.name for p in (res / "figures").glob("*.png"))
-    assert {"statics.png", "verification.png", "run_flow.png"} <= set(pngs)
-    with h5py.File(res / "traces.h5") as h5:
-        assert {"ideal", "rig"} <= set(h5.keys())
-        assert h5["rig/y"].attrs["units"] == "mm"
+    """The README quick start on a shortened spec: design, then simulate and report without arguments;
+    then what makes the chain stale and what does not."""
+    spec = write_spec(tmp_path, "flow", FLOW_SPEC)
+    res = run_cli(["design", str(spec)], tmp_path)
+    assert res.code == 0, res.err
+    assert "now current" in res.out
+    res = run_cli(["simulate"], tmp_path)
+    assert res.code == 0, res.err
+    assert "experiment: flow (current)" in res.out
+    res = run_cli(["report"], tmp_path)
+    assert res.code == 0, res.err
+    out = tmp_path / "results" / "flow"
+    pngs = sorted(p.name for p in (out / "figures").glob("*.png"))
+    assert pngs == ["capacitance.png", "run_flow.png", "sensing_flow.png", "statics.png", "verification.png"]
+    assert sorted(p.name for p in out.iterdir()) == ["design.h5", "figures", "manifest.json", "traces.h5"]
+    with h5py.File(out / "traces.h5") as h5:
+        assert list(h5["runs"]) == ["ideal", "rig"]
+        assert h5["runs/rig/signals/y"].attrs["units"] == "mm"
+        assert h5.attrs["stale_chain"] == ""
+
+    # designing identical inputs again gives the same design content: the traces stay valid
+    res = run_cli(["design", str(spec)], tmp_path)
+    assert res.code == 0, res.err
+    res = run_cli(["report"], tmp_path)
+    assert res.code == 0, res.err
+
+    # a comment-only edit of the spec changes nothing the design depends on
+    spec.write_text("# tuned on the bench\n" + spec.read_text().replace("{k_star_N_per_mm: 0.2}",
+                                                                      "{k_star_N_per_mm: 0.20}  # N/mm"))
+    res = run_cli(["simulate"], tmp_path)
+    assert res.code == 0, res.err
+    assert "changed" not in res.err
+
     # the design changes after its simulation: report refuses, unless --force
-    design_h5 = res / "design.h5"
-    design_h5.write_bytes(design_h5.read_bytes())  # same content: same hash, still accepted
-    code, _, err = run(["report"], tmp_path)
-    assert code == 0, err
-    time.sleep(1.1)  # design.h5 records its creation time to the second: a new design, new bytes
-    code, _, err = run(["design", str(spec), "--out", "other"], tmp_path)
-    assert code == 0, err
-    (res / "design.h5").write_bytes((tmp_path / "other" / "flow" / "design.h5").read_bytes())
-    code, _, err = run(["report", str(res)], tmp_path)
-    assert code == 2 and "design changed after its simulation" in err
+    spec_b = write_spec(tmp_path, "other", "name: flow\n" + FLOW_SPEC.replace("grid_points: 12", "grid_points: 13"))
+    res = run_cli(["design", str(spec_b), "--out", "elsewhere"], tmp_path)
+    assert res.code == 0, res.err
+    spec.write_text(spec_b.read_text())  # the flow spec now asks for the other design
+    (out / "design.h5").write_bytes((tmp_path / "elsewhere" / "flow" / "design.h5").read_bytes())
+    res = run_cli(["report", str(out)], tmp_path)
+    assert res.code == 2 and "the design changed after its simulation" in res.err
+    assert "rerun 'dea-ic simulate', or pass --force" in res.err
+
     # the spec changes after its design: simulate and report refuse, unless --force
-    spec.write_text(spec.read_text() + "# edited\n")
-    code, _, err = run(["simulate"], tmp_path)
-    assert code == 2 and "changed after its design" in err
-    code, _, err = run(["report"], tmp_path)
-    assert code == 2 and "changed after its design" in err
-    code, _, err = run(["report", "--force"], tmp_path)
-    assert code == 0, err
+    spec.write_text(spec.read_text().replace("mean_N: 0.04", "mean_N: 0.041"))
+    for cmd in (["simulate"], ["report"]):
+        res = run_cli(cmd, tmp_path)
+        assert res.code == 2 and "changed after its design" in res.err, (cmd, res.err)
+    res = run_cli(["simulate", "--force"], tmp_path)
+    assert res.code == 0, res.err
+    assert "continuing because of --force" in res.err
+    with h5py.File(out / "traces.h5") as h5:
+        assert "changed after its design" in h5.attrs["stale_chain"]
+    res = run_cli(["report", "--force"], tmp_path)
+    assert res.code == 0, res.err
+
+
+@pytest.mark.slow
+def test_an_edited_force_csv_makes_the_design_stale(tmp_path):
+    (tmp_path / "force.csv").write_text("time_s,force_N\n0,0.03\n1,0.05\n")
+    spec = write_spec(tmp_path, "csv", "profile: {k_star_N_per_mm: 0.2}\n"
+                      "design: {grid_points: 12, f_min_N: 0.02, f_max_N: 0.06}\n"
+                      "force: {kind: csv, path: force.csv}\n"
+                      "simulation: {duration_s: 0.3, warmup_s: 0.1, modes: [ideal]}\n")
+    res = run_cli(["design", str(spec)], tmp_path)
+    assert res.code == 0, res.err
+    res = run_cli(["simulate"], tmp_path)
+    assert res.code == 0, res.err
+    (tmp_path / "force.csv").write_text("time_s,force_N\n0,0.03\n1,0.055\n")
+    res = run_cli(["simulate"], tmp_path)
+    assert res.code == 2 and "the force CSV file changed" in res.err

@@ -119,8 +119,9 @@ def test_profile_outside_the_achievable_region_warns():
                                     "force: {kind: sine, mean_N: 0.03, amplitude_N: 0.02}"))
     assert any("leaves the achievable region" in w for w in d.warnings)
     # 0.013 N/mm: the window of reference-plant.md ends at 0.0279 N
-    assert d.region is not None and not d.region.ok
-    a, b = d.region.offending_ranges()[-1]
+    region = d.statics.region
+    assert region is not None and not region.ok
+    a, b = region.offending_ranges()[-1]
     assert a == pytest.approx(0.0279, abs=5e-4) and b == pytest.approx(0.05)
 
 

@@ -18,9 +18,10 @@ import yaml
 from typer.testing import CliRunner
 
 from dea_ic_cli.cli import app
-from dea_ic_cli.io.hdf5 import read_design, read_simulation
+from dea_ic_cli.io.hdf5 import read_traces
 
 SPECS = Path(__file__).resolve().parents[1] / "specs"
+pytestmark = pytest.mark.slow
 STORAGE_DECIMATION = 20
 
 SINE = ("fig8a", "fig8c", "fig9a", "fig9c", "identified")
@@ -53,9 +54,9 @@ def results(tmp_path_factory):
 
 
 def _runs(results_dir: Path, name: str):
-    d = read_design(results_dir / name / "design.h5")
-    s = read_simulation(results_dir / name / "simulation.h5")
-    return d, s.runs
+    """(design, runs, metrics) from the deliverable traces.h5 alone."""
+    t = read_traces(results_dir / name / "traces.h5")
+    return t.design, t.runs, t.metrics
 
 
 def test_batch_succeeds_for_every_spec(results):
@@ -71,42 +72,41 @@ def test_batch_succeeds_for_every_spec(results):
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in SPECS.glob("*.yaml")))
 def test_every_experiment_verifies_completes_and_respects_v_max(results, name):
-    d, runs = _runs(results[0], name)
-    assert d.verification_passed and all(c.passed for c in d.checks)
+    d, runs, metrics = _runs(results[0], name)
+    assert d.verification.passed and all(c.passed for c in d.verification.checks)
     assert set(runs) == {"ideal", "rig"}
+    v_max = d.statics.v_max_kV
     for mode, run in runs.items():
         assert run.status == "completed", (mode, run.message)
-        assert run.metrics["in_domain"]
-        assert run.metrics["peak_v_kV"] <= d.v_max_kV
-        assert np.nanmax(run.signals["v_in"]) <= d.v_max_kV
+        assert metrics[mode].in_domain
+        assert metrics[mode].peak_v_kV <= v_max
+        assert np.nanmax(run.signals["v_in"]) <= v_max
 
 
 @pytest.mark.parametrize("name", SINE)
 def test_sine_experiments_follow_the_desired_curve(results, name):
-    _, runs = _runs(results[0], name)
-    for mode, run in runs.items():
-        m = run.metrics
-        assert m["rms_e_i_mm"] < RMS_ERROR_SHARE_OF_STROKE * m["stroke_mm"], mode
+    _, _, metrics = _runs(results[0], name)
+    for mode, m in metrics.items():
+        assert m.rms_e_i_mm < RMS_ERROR_SHARE_OF_STROKE * m.stroke_mm, mode
 
 
 @pytest.mark.parametrize("name", AM_SQUARE)
 def test_am_square_error_settles_after_each_step(results, name):
-    _, runs = _runs(results[0], name)
+    _, _, metrics = _runs(results[0], name)
     for mode in ("ideal", "rig"):
-        st = runs[mode].settling_times_s
+        st = np.array(metrics[mode].settling_times_s)
         assert st.size >= 15 and np.all(np.isfinite(st)) and st.max() < SETTLING_LIMIT_S, (mode, st)
 
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in SPECS.glob("*.yaml")))
 def test_self_sensing_error_is_a_few_percent_of_the_stroke(results, name):
-    _, runs = _runs(results[0], name)
-    m = runs["rig"].metrics
-    assert m["sensing_rms_mm"] < SENSING_SHARE_OF_STROKE * m["stroke_mm"]
+    _, _, metrics = _runs(results[0], name)
+    m = metrics["rig"]
+    assert m.sensing_rms_mm < SENSING_SHARE_OF_STROKE * m.stroke_mm
 
 
 @pytest.mark.parametrize("name", MSD)
 def test_dynamic_profile_spikes_at_each_force_step(results, name):
-    _, runs = _runs(results[0], name)
-    for mode, run in runs.items():
-        m = run.metrics
-        assert m["peak_e_i_mm"] > SPIKE_OVER_RMS * m["rms_e_i_mm"], mode
+    _, _, metrics = _runs(results[0], name)
+    for mode, m in metrics.items():
+        assert m.peak_e_i_mm > SPIKE_OVER_RMS * m.rms_e_i_mm, mode

@@ -1,7 +1,8 @@
 """PNG figures from stored results: files written, paths returned, no solver imported.
 
 Designs come from :func:`design_from_spec` on small specs; the traces are the synthetic runs of
-``test_io_hdf5.synthetic_runs`` (every SIGNALS entry filled).
+``conftest.synthetic_runs`` (every SIGNALS entry filled).  Figures are drawn from what the
+readers return (core types), never from objects still in memory.
 """
 
 from __future__ import annotations
@@ -13,11 +14,12 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from conftest import ROOT, synthetic_runs
 
-from dea_ic_cli.design.synthesis import design_from_spec, model_from_spec
-from dea_ic_cli.io.hdf5 import file_sha256, read_design, read_simulation, write_design, write_simulation
-from dea_ic_cli.spec import parse_spec
-from test_io_hdf5 import DESIGNED_SPEC, INFEASIBLE_SPEC, synthetic_runs
+from dea_ic_cli.identity import content_sha256
+from dea_ic_cli.io.hdf5 import read_design, read_traces, write_design, write_traces
+
+pytestmark = pytest.mark.slow  # drawing takes 1-3 s per figure set
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 MIN_PNG_BYTES = 20_000
@@ -25,14 +27,13 @@ MIN_PNG_BYTES = 20_000
 
 
 @pytest.fixture(scope="module")
-def stored(tmp_path_factory):
+def stored(designed, tmp_path_factory):
     root = tmp_path_factory.mktemp("fig")
-    ls = parse_spec(DESIGNED_SPEC)
-    plant, _, _ = model_from_spec(ls)
-    dpath = write_design(root / "design.h5", ls, design_from_spec(ls), plant, "code-1")
+    ls, d, ident = designed
+    dpath = write_design(root / "design.h5", ls, ident, d)
     traces, metrics = synthetic_runs()
-    spath = write_simulation(root / "simulation.h5", ls, file_sha256(dpath), traces, metrics, "code-1")
-    return root, dpath, spath
+    tpath = write_traces(root / "traces.h5", ls, ident, d, content_sha256(d), traces, metrics)
+    return root, dpath, tpath
 
 
 def _assert_pngs(paths, names):
@@ -47,43 +48,45 @@ def test_design_figures(stored, tmp_path):
     from dea_ic_cli.io.figures import design_figures
 
     _, dpath, _ = stored
-    paths = design_figures(read_design(dpath), tmp_path / "figs")
+    df = read_design(dpath)
+    paths = design_figures(df.design, df.name, tmp_path / "figs")
     _assert_pngs(paths, ["statics.png", "capacitance.png", "verification.png"])
 
 
-def test_design_figures_of_an_infeasible_design(tmp_path):
+def test_design_figures_of_an_infeasible_design(infeasible, tmp_path):
     from dea_ic_cli.io.figures import design_figures
 
-    ls = parse_spec(INFEASIBLE_SPEC)
-    plant, _, _ = model_from_spec(ls)
-    sd = read_design(write_design(tmp_path / "design.h5", ls, design_from_spec(ls), plant, "c"))
-    assert sd.status == "infeasible"
-    _assert_pngs(design_figures(sd, tmp_path / "figs"), ["statics.png", "capacitance.png"])  # nothing to verify
+    ls, d, ident = infeasible
+    df = read_design(write_design(tmp_path / "design.h5", ls, ident, d))
+    assert df.design.status == "infeasible"
+    _assert_pngs(design_figures(df.design, df.name, tmp_path / "figs"),
+                 ["statics.png", "capacitance.png"])  # nothing to verify
 
 
 def test_simulation_figures(stored, tmp_path):
     from dea_ic_cli.io.figures import simulation_figures
 
-    _, dpath, spath = stored
-    paths = simulation_figures(read_design(dpath), read_simulation(spath), tmp_path)
+    _, _, tpath = stored
+    tf = read_traces(tpath)
+    paths = simulation_figures(tf.design, tf.runs, tf.metrics, tf.name, tmp_path)
     _assert_pngs(paths, ["run_lin.png", "sensing_lin.png"])
 
 
 def test_figures_never_import_the_solver(stored, tmp_path):
-    """Reports read stored results only: drawing every figure must not load the LMI code or cvxpy."""
-    _, dpath, spath = stored
+    """Reports read stored results only: drawing every figure must not load cvxpy or a solver."""
+    _, dpath, tpath = stored
     code = textwrap.dedent(f"""
         import json, sys
-        from dea_ic_cli.io.hdf5 import read_design, read_simulation
+        from dea_ic_cli.io.hdf5 import read_design, read_traces
         from dea_ic_cli.io.figures import design_figures, simulation_figures
-        d, s = read_design({str(dpath)!r}), read_simulation({str(spath)!r})
-        paths = design_figures(d, {str(tmp_path)!r}) + simulation_figures(d, s, {str(tmp_path)!r})
-        bad = [m for m in ("cvxpy", "clarabel", "dea_ic_cli.design.lmi", "dea_ic_cli.design.synthesis")
-               if m in sys.modules]
+        d, t = read_design({str(dpath)!r}), read_traces({str(tpath)!r})
+        paths = (design_figures(d.design, d.name, {str(tmp_path)!r})
+                 + simulation_figures(t.design, t.runs, t.metrics, t.name, {str(tmp_path)!r}))
+        bad = [m for m in ("cvxpy", "clarabel", "scs") if m in sys.modules]
         print(json.dumps(dict(bad=bad, n=len(paths))))
     """)
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                         cwd=Path(__file__).resolve().parents[1])
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT,
+                         check=False)
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout.strip().splitlines()[-1])
     assert out == dict(bad=[], n=5)

@@ -7,7 +7,7 @@ import pytest
 
 from dea_ic_cli.model.plant import ReferencePlant
 from dea_ic_cli.sensing.rls import rls_update
-from dea_ic_cli.sensing.selfsensing import (calibration_inverse, design_bandpass, estimate_capacitance)
+from dea_ic_cli.sensing.selfsensing import calibration_inverse, design_bandpass, estimate_capacitance
 
 PARAM_RTOL = 1e-3
 """Relative error allowed on parameters recovered from 2000 samples with 1e-4 relative noise."""

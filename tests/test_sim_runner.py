@@ -7,13 +7,14 @@ tests exercise the designs users get, not hand-copied numbers.
 from __future__ import annotations
 
 import dataclasses
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from dea_ic_cli.design.synthesis import design_from_spec, model_from_spec
+from dea_ic_cli.errors import SpecError
 from dea_ic_cli.model.plant import ReferencePlant
 from dea_ic_cli.model.profiles import Profile
 from dea_ic_cli.sim import kernel as kn
@@ -36,7 +37,7 @@ SENSING_SHARE_OF_STROKE = 0.03
 """Behaviour 4: self-sensing RMS error 'a few percent' of the stroke."""
 
 
-@lru_cache(maxsize=None)
+@cache
 def experiment(name: str):
     """(loaded spec, design, plant, profile, shaping) of specs/<name>.yaml, as shipped."""
     text = (SPECS / f"{name}.yaml").read_text()
@@ -68,6 +69,7 @@ def test_kernel_columns_are_the_trace_signals():
     assert kn.KERNEL_COLUMNS == tuple(SIGNALS)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["ideal", "rig"])
 @pytest.mark.parametrize("name", ["fig8a", "fig8c"])
 def test_sine_stays_on_the_desired_curve(name, mode):
@@ -79,6 +81,7 @@ def test_sine_stays_on_the_desired_curve(name, mode):
     assert m.saturation_share == 0.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name,mode", [("fig8b", "ideal"), ("fig8d", "ideal"), ("fig8d", "rig"), ("fig9d", "rig"),
                                        ("fig8b", "rig")])
 def test_am_square_settles_after_each_step(name, mode):
@@ -92,6 +95,7 @@ def test_am_square_settles_after_each_step(name, mode):
     assert max(m.settling_times_s) < SETTLING_LIMIT_S
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["ideal", "rig"])
 def test_soft_profile_holds_the_actuator_inside_the_open_loop_unstable_band(mode):
     # y* = 2.9 - f/0.013: 2.44 mm and 2.00 mm, both inside the 0 V unstable band 1.66-3.17 mm
@@ -111,6 +115,7 @@ def test_soft_profile_holds_the_actuator_inside_the_open_loop_unstable_band(mode
         assert np.all(PLANT.df_eq_dy(y[k][::200], v[k][::200]) > 0)
 
 
+@pytest.mark.slow
 def test_self_sensing_tracks_the_true_displacement():
     trace, profile, dom = _run("fig8a", "rig", 6.0)
     m = compute_metrics(trace, profile, dom, warmup_s=1.0)
@@ -155,14 +160,19 @@ def test_non_finite_state_stops_with_diverged():
     assert trace.time_s.size >= 1
 
 
-def test_public_simulate_matches_the_sensed_rig_run():
+def test_public_simulate_feeds_the_controller_the_sensed_displacement():
+    """The public entry point runs the rig with self-sensing in the loop: its controller input
+    differs from the true displacement, and so does its command from a true-feedback run."""
     loaded, d, plant, profile, shaping = experiment("fig8a")
     s = loaded.spec
-    sim = dataclasses.replace(s.simulation, duration_s=0.02)
+    sim = dataclasses.replace(s.simulation, duration_s=0.05)
     dom = (s.design.y_min_mm, s.design.y_max_mm)
     a = simulate(plant, profile, shaping, d.K, V_MAX, s.force, sim, s.sensing, s.rig, "rig", dom)
-    b, _, _ = _run("fig8a", "rig", 0.02)
-    np.testing.assert_array_equal(a.signals["u"], b.signals["u"])
+    truth, _, _ = _run("fig8a", "rig", 0.05, true_feedback=True)
+    assert not np.array_equal(a.signals["y_hat"], a.signals["y"])
+    assert not np.array_equal(a.signals["u_raw"], truth.signals["u_raw"])
+    with pytest.raises(SpecError, match=r"simulation\.modes: 'bench' is not one of ideal, rig"):
+        simulate(plant, profile, shaping, d.K, V_MAX, s.force, sim, s.sensing, s.rig, "bench", dom)
 
 
 FORCE_GAIN_10HZ_MIN = 0.707
@@ -189,6 +199,7 @@ def test_force_loop_follows_the_reference_up_to_10_hz():
     assert _force_gain("fig8c", 10.0, 0.03) > FORCE_GAIN_10HZ_MIN
 
 
+@pytest.mark.slow
 def test_interaction_error_grows_with_the_force_frequency():
     """Sec. IV-C: 'increasing the frequency of the applied force makes the interaction error larger'."""
     rms = []

@@ -42,10 +42,11 @@ this substitution is exact: it changes the conditioning, not the problem or K.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..declare import declared
 from ..model.augmented import AugmentedPlant
 
 
@@ -53,27 +54,27 @@ from ..model.augmented import AugmentedPlant
 class Normalisation:
     """State, force and input scales of the normalised coordinates (see module docstring).
 
-    Attributes
-    ----------
-    t : (n_a,)
-        Unit of each augmented state in physical units.
-    f_ref_N, u_ref_kV2 : float
-    omega_ref_rad_per_s : float
+    Fields declare their units and meaning (``field(metadata=...)``).
     """
 
-    t: np.ndarray
-    f_ref_N: float
-    u_ref_kV2: float
-    omega_ref_rad_per_s: float
-    time_scale_rad_per_s: float
-    d: np.ndarray | None = None
+    t: np.ndarray = field(metadata=declared(
+        "units of x_a (AugmentedPlant.state_units)", "unit of each augmented state in physical units (T = diag(t))",
+        shape="(n_a,)"))
+    f_ref_N: float = field(metadata=declared("N", "force scale of f and z: k*(y0*) x 1 mm"))
+    u_ref_kV2: float = field(metadata=declared("kV^2", "input scale v_max^2"))
+    omega_ref_rad_per_s: float = field(metadata=declared(
+        "rad/s", "plant frequency scale: median spectral radius of A(y)", "(4)"))
+    time_scale_rad_per_s: float = field(metadata=declared(
+        "rad/s", "solver time scale omega_t = sqrt(omega_ref omega_slow)"))
+    d: np.ndarray | None = field(default=None, metadata=declared(
+        "-", "diagonal balancing of the solver coordinates (absent: none)", shape="(n_a,)"))
 
-    def balanced(self, d: np.ndarray) -> "Normalisation":
+    def balanced(self, d: np.ndarray) -> Normalisation:
         """Same normalised coordinates, solver coordinates rescaled by the diagonal ``d`` (n_a,)."""
         return Normalisation(self.t, self.f_ref_N, self.u_ref_kV2, self.omega_ref_rad_per_s,
                              self.time_scale_rad_per_s, np.asarray(d, dtype=float))
 
-    def apply(self, aug: AugmentedPlant) -> "NormalisedPlant":
+    def apply(self, aug: AugmentedPlant) -> NormalisedPlant:
         """Exact change of coordinates (and of time scale) of the augmented plant (15) into the
         solver coordinates x^ = D^-1 T^-1 x_a."""
         d = np.ones(aug.n_a) if self.d is None else self.d
@@ -126,7 +127,7 @@ class NormalisedPlant:
     def N(self) -> int:
         return self.y_mm.size
 
-    def subset(self, idx) -> "NormalisedPlant":
+    def subset(self, idx) -> NormalisedPlant:
         """The same plant on the grid points ``idx`` only."""
         idx = np.atleast_1d(idx)
         return NormalisedPlant(self.y_mm[idx], self.A[idx], self.B_f[idx], self.B_u[idx], self.C_z[idx],

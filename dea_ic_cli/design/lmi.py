@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..declare import declared
 from .conditions import NormalisedPlant, lmi24, lmi27
 
 log = logging.getLogger(__name__)
@@ -31,12 +32,14 @@ class Attempt:
     canonicalisation and ``solver_s`` the time the solver itself reports.
     """
 
-    solver: str
-    settings: str
-    status: str
-    solve_s: float
-    compile_s: float = float("nan")
-    solver_s: float = float("nan")
+    solver: str = field(metadata=declared("-", "solver name"))
+    settings: str = field(metadata=declared("-", "phase and settings of the call"))
+    status: str = field(metadata=declared("-", "cvxpy status (and why an answer was rejected)"))
+    solve_s: float = field(metadata=declared("s", "wall time of Problem.solve", volatile=True))
+    compile_s: float = field(default=float("nan"), metadata=declared(
+        "s", "of solve_s, cvxpy canonicalisation (nan: not reported)", volatile=True))
+    solver_s: float = field(default=float("nan"), metadata=declared(
+        "s", "of solve_s, time the solver reports (nan: not reported)", volatile=True))
 
 
 @dataclass(frozen=True)
@@ -118,7 +121,7 @@ def _build(npl: NormalisedPlant, lam: float, W: np.ndarray, lam_free: bool):
     return affine_basis(f24, n_theta) + affine_basis(f27, n_theta) + (n_theta,)
 
 
-LADDER = (
+LADDER: tuple[tuple[str, dict[str, float | int], str], ...] = (
     ("CLARABEL", {}, "defaults"),
     ("CLARABEL", dict(max_iter=400, static_regularization_constant=1e-7, equilibrate_max_iter=50),
      "max_iter=400, static_reg=1e-7, equilibrate_max_iter=50"),

@@ -1,7 +1,7 @@
 """From a parsed spec to a verified interaction-control gain: grid, augmented plant (13),
 LMI problem (24), (27), K = Y P1^-1 (32), independent verification.
 
-Outcomes (``Design.status``): 'designed' (solved and every verification check passed),
+Outcomes (:class:`DesignStatus`): 'designed' (solved and every verification check passed),
 'infeasible' (the solver certified infeasibility; ``advice`` says what binds),
 'numerically_unsolved' (no solver on the ladder reached an answer), and
 'verification_failed' (an answer that did not pass the NumPy checks; never reported as a success).
@@ -12,16 +12,24 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 
+from ..declare import declared
 from ..model.augmented import AugmentedPlant, build_augmented
-from ..model.build import (check_plant_on_domain, check_profile_on_domain, plant_from_spec, profile_from_spec,
-                           shaping_from_spec, weight_matrix)
+from ..model.build import (
+    check_plant_on_domain,
+    check_profile_on_domain,
+    plant_from_spec,
+    profile_from_spec,
+    shaping_from_spec,
+    weight_matrix,
+)
 from ..model.plant import Plant
 from ..model.profiles import Profile
 from ..model.shaping import ShapingFilter
-from ..model.statics import RegionCheck, profile_region_check, reachable_interval, unstable_band
+from ..model.statics import Statics, static_analysis
 from ..spec import ForceSpec, LoadedSpec
 from .conditions import Normalisation, normalisation_for
 from .lmi import INFEASIBLE, SOLVED, Attempt, solve_lmi
@@ -29,7 +37,17 @@ from .verify import Verification, verify_design
 
 log = logging.getLogger(__name__)
 
-DESIGNED, VERIFICATION_FAILED = "designed", "verification_failed"
+
+class DesignStatus(StrEnum):
+    """Outcome of a synthesis (the strings are what files and JSON hold)."""
+
+    DESIGNED = "designed"
+    INFEASIBLE = "infeasible"
+    NUMERICALLY_UNSOLVED = "numerically_unsolved"
+    VERIFICATION_FAILED = "verification_failed"
+
+
+DESIGNED, VERIFICATION_FAILED = DesignStatus.DESIGNED, DesignStatus.VERIFICATION_FAILED
 DIAGNOSIS_POINTS = 7
 """Grid points solved one at a time when the whole problem is infeasible."""
 
@@ -38,68 +56,65 @@ DIAGNOSIS_POINTS = 7
 class Design:
     """A synthesis result with everything needed to re-check and to use it.
 
-    Attributes
-    ----------
-    status : {'designed', 'infeasible', 'numerically_unsolved', 'verification_failed'}
-    K : (n_m,) or None
-        Physical gain of u = -K x_m (18), kV^2 per unit of each x_m entry (see ``state_units``).
-    K_tilde : (n_m,) or None
-        Gain in normalised coordinates (the one W weighs).
-    gamma : float or None
-        Certified bound of (27)-(28) on ||K~ W||.
-    norm_KW : float or None
-        Actual ||K~ W||.
-    lam : float
-        L2-gain bound lambda of (24).
-    W : (n_m, n_m)
-    P1, P2, Y : solver-coordinate decision variables (None unless solved)
-    normalisation : Normalisation
-    y_grid_mm : (N,) design grid;  aug : AugmentedPlant on it
-    verification : Verification or None
-    attempts : tuple of Attempt (both solves of the balancing pass)
-    timings_s : dict
-        'build' (grids, NumPy bases, cvxpy problem objects), 'compile' (cvxpy canonicalisation),
-        'solver' (time reported by the solvers), 'solve' (wall time of all solve calls, includes
-        'compile'), 'verify', 'total'.
-    warnings : tuple of str
-    advice : str
-        What to change when not designed.
-    region : RegionCheck or None
-    unstable_band_0V_mm, unstable_band_vmax_mm : list of (y0, y1)
-    reachable_mm : (y0, y1) or None
-    state_names, state_units : tuple of str (x_m)
+    Every field declares its units, description and equation (``field(metadata=...)``); entries
+    a design did not produce (K, P1, ... of an infeasible design) are None.
     """
 
-    status: str
-    K: np.ndarray | None
-    K_tilde: np.ndarray | None
-    gamma: float | None
-    norm_KW: float | None
-    lam: float
-    W: np.ndarray
-    P1: np.ndarray | None
-    P2: np.ndarray | None
-    Y: np.ndarray | None
-    normalisation: Normalisation
-    y_grid_mm: np.ndarray
-    aug: AugmentedPlant
-    verification: Verification | None
-    attempts: tuple[Attempt, ...]
-    timings_s: dict[str, float]
-    warnings: tuple[str, ...] = ()
-    advice: str = ""
-    region: RegionCheck | None = None
-    unstable_band_0V_mm: tuple = ()
-    unstable_band_vmax_mm: tuple = ()
-    reachable_mm: tuple[float, float] | None = None
-    state_names: tuple[str, ...] = ()
-    state_units: tuple[str, ...] = ()
-    min_lambda: float | None = None
-    infeasible_points_mm: tuple[float, ...] = field(default=())
+    status: DesignStatus = field(metadata=declared(
+        "-", "outcome: designed, infeasible, numerically_unsolved or verification_failed"))
+    K: np.ndarray | None = field(metadata=declared(
+        "kV^2 per unit of each x_m entry (K_element_units)", "physical gain of u = -K x_m", "(18), (32)",
+        shape="(n_m,)"))
+    K_tilde: np.ndarray | None = field(metadata=declared(
+        "-", "gain in normalised coordinates (the one W weighs)", "(27), (28)", shape="(n_m,)"))
+    gamma: float | None = field(metadata=declared("-", "certified bound on ||K~ W||", "(27), (28)"))
+    norm_KW: float | None = field(metadata=declared("-", "actual ||K~ W||", "(28)"))
+    lam: float = field(metadata=declared("- (N/N)", "L2-gain bound lambda of f -> z", "(24)"))
+    W: np.ndarray = field(metadata=declared(
+        "-", "weight of the gain in normalised coordinates", "(27)", shape="(n_m, n_m)"))
+    P1: np.ndarray | None = field(metadata=declared(
+        "- (solver coordinates)", "decision variable P1", "(22)", shape="(n_m, n_m)"))
+    P2: np.ndarray | None = field(metadata=declared(
+        "- (solver coordinates)", "decision variable P2", "(22)", shape="(1, 1)"))
+    Y: np.ndarray | None = field(metadata=declared(
+        "- (solver coordinates)", "decision variable Y", "(23)", shape="(n_m,)"))
+    normalisation: Normalisation = field(metadata=declared(
+        "-", "the normalised and solver coordinates of P1, P2, Y and K~"))
+    y_grid_mm: np.ndarray = field(metadata=declared(
+        "mm", "design grid of the scheduling parameter p = y", shape="(N,)"))
+    aug: AugmentedPlant = field(metadata=declared("-", "augmented plant on the design grid", "(13)-(17)"))
+    verification: Verification | None = field(metadata=declared(
+        "-", "the independent NumPy certificate (absent unless solved)"))
+    attempts: tuple[Attempt, ...] = field(metadata=declared("-", "every solver call, in order"))
+    timings_s: dict[str, float] = field(metadata=declared(
+        "s", "'build' (grids, NumPy bases, cvxpy problem objects), 'compile' (cvxpy canonicalisation), 'solver' "
+        "(time the solvers report), 'solve' (wall time of all solve calls, includes 'compile'), 'verify', 'total'",
+        volatile=True))
+    statics: Statics = field(metadata=declared(
+        "-", "static analysis of the actuator and the profile (Fig. 2(d), 3, 5)"))
+    warnings: tuple[str, ...] = field(default=(), metadata=declared("-", "what the user should know about this design"))
+    advice: str = field(default="", metadata=declared("-", "what to change when not designed ('' otherwise)"))
+    state_names: tuple[str, ...] = field(default=(), metadata=declared(
+        "-", "names of x_m, the states K acts on", "(14)"))
+    state_units: tuple[str, ...] = field(default=(), metadata=declared("-", "unit of each x_m entry", "(14)"))
+    min_lambda: float | None = field(default=None, metadata=declared(
+        "-", "smallest lambda achievable on the domain (infeasibility diagnosis)", "(24)"))
+    infeasible_points_mm: tuple[float, ...] = field(default=(), metadata=declared(
+        "mm", "grid points infeasible on their own (infeasibility diagnosis)", shape="(k,)"))
 
     @property
     def designed(self) -> bool:
         return self.status == DESIGNED
+
+    @property
+    def y_domain_mm(self) -> tuple[float, float]:
+        """Design domain [y_min, y_max] (mm): the ends of the design grid."""
+        return float(self.y_grid_mm[0]), float(self.y_grid_mm[-1])
+
+    @property
+    def K_element_units(self) -> tuple[str, ...]:
+        """Unit of each entry of K: kV^2 per unit of the x_m entry ('kV^2/(mm s)', 'kV^2/mm', ...)."""
+        return tuple(f"kV^2/({u})" if " " in u or "/" in u else f"kV^2/{u}" for u in self.state_units)
 
 
 def nominal_force_range(force: ForceSpec) -> tuple[float, float] | None:
@@ -135,7 +150,7 @@ def _solve_balanced(aug, norm0: Normalisation, lam, W, margin):
     sol0 = solve_lmi(norm0.apply(aug), lam, W, margin, centre=False)
     attempts = list(sol0.attempts)
     builds = [sol0.build_s]
-    if sol0.outcome != SOLVED:
+    if sol0.outcome != SOLVED or sol0.P1 is None or sol0.P2 is None:
         return sol0, norm0, attempts, builds
     d0 = np.ones(aug.n_a) if norm0.d is None else norm0.d
     d = d0 * np.sqrt(np.concatenate([np.diag(sol0.P1), sol0.P2.ravel()]))
@@ -194,24 +209,20 @@ def design_from_spec(loaded: LoadedSpec) -> Design:
         scan = (spec.design.y_min_mm, spec.design.y_max_mm)
     else:
         scan = (min(0.05, spec.design.y_min_mm), max(6.0, spec.design.y_max_mm))
-    f_range = (spec.design.f_min_N, spec.design.f_max_N)
-    if None in f_range:
-        nom = nominal_force_range(spec.force)
-        f_range = nom if nom is not None else None
-    region = None
-    reach = None
-    if f_range is not None:
-        region = profile_region_check(plant, profile, f_range, v_max, scan)
-        if not region.ok:
-            spans = ", ".join(f"{a:.4g}-{b:.4g} N" for a, b in region.offending_ranges())
-            warnings.append(f"the desired profile leaves the achievable region (between the 0 V and "
-                            f"{v_max:g} kV static curves) for forces {spans}")
-        reach = reachable_interval(plant, (min(f_range), max(f_range)), v_max, scan)
-        if reach is not None and (reach[0] < spec.design.y_min_mm or reach[1] > spec.design.y_max_mm):
-            warnings.append(f"static equilibria for forces {f_range[0]:.4g}-{f_range[1]:.4g} N and u in "
-                            f"[0, {v_max**2:g}] kV^2 span y = {reach[0]:.2f}-{reach[1]:.2f} mm, beyond the design "
-                            f"domain [{spec.design.y_min_mm:g}, {spec.design.y_max_mm:g}] mm: the guarantees hold "
-                            f"only while y stays in the domain (simulate stops a run that leaves it)")
+    f_lo, f_hi = spec.design.f_min_N, spec.design.f_max_N
+    f_range = (f_lo, f_hi) if f_lo is not None and f_hi is not None else nominal_force_range(spec.force)
+    statics = static_analysis(plant, profile, v_max, scan, f_range)
+    region, reach = statics.region, statics.reachable_mm
+    if region is not None and not region.ok:
+        spans = ", ".join(f"{a:.4g}-{b:.4g} N" for a, b in region.offending_ranges())
+        warnings.append(f"the desired profile leaves the achievable region (between the 0 V and "
+                        f"{v_max:g} kV static curves) for forces {spans}")
+    if reach is not None and f_range is not None and (reach[0] < spec.design.y_min_mm
+                                                      or reach[1] > spec.design.y_max_mm):
+        warnings.append(f"static equilibria for forces {f_range[0]:.4g}-{f_range[1]:.4g} N and u in "
+                        f"[0, {v_max**2:g}] kV^2 span y = {reach[0]:.2f}-{reach[1]:.2f} mm, beyond the design "
+                        f"domain [{spec.design.y_min_mm:g}, {spec.design.y_max_mm:g}] mm: the guarantees hold "
+                        f"only while y stays in the domain (simulate stops a run that leaves it)")
 
     aug = build_augmented(plant, profile, shaping, y)
     aug_dense = build_augmented(plant, profile, shaping, yd)
@@ -222,9 +233,7 @@ def design_from_spec(loaded: LoadedSpec) -> Design:
     t_solve = time.perf_counter()
 
     common = dict(lam=lam, W=W, normalisation=norm, y_grid_mm=y, aug=aug, attempts=tuple(attempts),
-                  warnings=tuple(warnings), region=region,
-                  unstable_band_0V_mm=tuple(unstable_band(plant, 0.0, scan)),
-                  unstable_band_vmax_mm=tuple(unstable_band(plant, v_max, scan)), reachable_mm=reach,
+                  warnings=tuple(warnings), statics=statics,
                   state_names=aug.state_names[:aug.n_m], state_units=aug.state_units[:aug.n_m])
     setup_s = t_build - t0 + sum(builds)
 
@@ -240,7 +249,7 @@ def design_from_spec(loaded: LoadedSpec) -> Design:
             tried = "; ".join(f"{a.solver} [{a.settings}] -> {a.status}" for a in attempts)
             advice = (f"no solver reached an answer (tried: {tried}); try a coarser or finer grid "
                       f"(design.grid_points), a narrower domain, or a larger design.lmi_margin")
-        return Design(status=sol.outcome, K=None, K_tilde=None, gamma=None, norm_KW=None, P1=None, P2=None,
+        return Design(status=DesignStatus(sol.outcome), K=None, K_tilde=None, gamma=None, norm_KW=None, P1=None, P2=None,
                       Y=None, verification=None, timings_s=timings(0.0), advice=advice, min_lambda=min_lam,
                       infeasible_points_mm=tuple(bad), **common)
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..declare import declared
 from ..model.augmented import AugmentedPlant
 from .conditions import Normalisation, NormalisedPlant, lmi24, lmi27
 
@@ -24,12 +25,13 @@ HINF_REL_TOL = 1e-6
 class Check:
     """One verification check: ``value`` compared with ``limit`` by ``relation``."""
 
-    name: str
-    value: float
-    relation: str
-    limit: float
-    passed: bool
-    where_y_mm: float | None = None
+    name: str = field(metadata=declared("-", "what is checked, with its unit where it has one"))
+    value: float = field(metadata=declared("unit named in the check", "the evaluated quantity"))
+    relation: str = field(metadata=declared("-", "'<', '<=' or '>': how value must compare with limit"))
+    limit: float = field(metadata=declared("unit named in the check", "the bound the value is compared with"))
+    passed: bool = field(metadata=declared("-", "value relation limit holds"))
+    where_y_mm: float | None = field(default=None, metadata=declared(
+        "mm", "grid point of the worst value (absent for global checks)"))
 
     def describe(self) -> str:
         at = f" at y = {self.where_y_mm:.3f} mm" if self.where_y_mm is not None else ""
@@ -40,29 +42,27 @@ class Check:
 class Verification:
     """All checks and the per-point curves behind them (axis 0 = dense grid point).
 
-    Attributes
-    ----------
-    passed : bool
-    checks : tuple of Check
-    y_dense_mm : (M,)
-    lmi24_max_eig_dense : (M,)
-        Largest eigenvalue of (24) (solver units; < 0 required).
-    lmi24_max_eig_grid : (N,)
-    spectral_abscissa_dense : (M,)
-        max Re(eig(A_cl(y))), 1/s.
-    hinf_dense : (M,)
-        Frozen-point ||T_fz||_inf, dimensionless (N/N).
-    poles_dense : (M, n_a) complex
+    Fields declare their units and meaning (``field(metadata=...)``).
     """
 
-    passed: bool
-    checks: tuple[Check, ...]
-    y_dense_mm: np.ndarray
-    lmi24_max_eig_dense: np.ndarray
-    lmi24_max_eig_grid: np.ndarray
-    spectral_abscissa_dense: np.ndarray
-    hinf_dense: np.ndarray
-    poles_dense: np.ndarray = field(repr=False)
+    passed: bool = field(metadata=declared("-", "every check passed"))
+    checks: tuple[Check, ...] = field(metadata=declared(
+        "-", "one entry per check, in the order they were run", "(22), (24), (27), (28)"))
+    y_dense_mm: np.ndarray = field(metadata=declared(
+        "mm", "dense verification grid (at least 10x the design grid)", shape="(M,)"))
+    lmi24_max_eig_dense: np.ndarray = field(metadata=declared(
+        "- (solver units)", "largest eigenvalue of (24) on the dense grid (< 0 required), axis 0 = dense grid point",
+        "(24)", shape="(M,)"))
+    lmi24_max_eig_grid: np.ndarray = field(metadata=declared(
+        "- (solver units)", "largest eigenvalue of (24) on the design grid, axis 0 = design grid point", "(24)",
+        shape="(N,)"))
+    spectral_abscissa_dense: np.ndarray = field(metadata=declared(
+        "1/s", "max Re eig of the frozen closed loop, axis 0 = dense grid point", "(15), (18)", shape="(M,)"))
+    hinf_dense: np.ndarray = field(metadata=declared(
+        "N/N", "frozen-point H-infinity norm f -> z (<= lambda), axis 0 = dense grid point", "(24)", shape="(M,)"))
+    poles_dense: np.ndarray = field(repr=False, metadata=declared(
+        "1/s (real part), rad/s (imaginary part)", "frozen closed-loop poles (complex), axis 0 = dense grid point",
+        "(15), (18)", shape="(M, n_a)"))
 
     @property
     def worst_lmi_margin(self) -> float:

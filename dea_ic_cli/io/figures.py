@@ -1,8 +1,9 @@
 """PNG figures from stored results.  The only module that imports matplotlib.
 
-Every figure is drawn from a :class:`~dea_ic_cli.io.hdf5.StoredDesign` or
-:class:`~dea_ic_cli.io.hdf5.StoredSimulation`: nothing here designs, verifies or simulates, and
-axis units come from the stored ``units`` attributes.  Layouts follow the paper: the static
+Every figure is drawn from the core objects read back from the results files (a
+:class:`~dea_ic_cli.design.synthesis.Design` with its statics and verification, the runs'
+:class:`~dea_ic_cli.sim.trace.Trace` and :class:`~dea_ic_cli.sim.trace.Metrics`): nothing here
+designs, verifies or simulates, and axis units come from the fields' declared units.  Layouts follow the paper: the static
 characteristics of Fig. 2(d) and the achievable region of Fig. 3, the capacitance of Fig. 5,
 and the four-panel runs of Figs. 8-10 (simulation red, experiment blue; here the ideal run is
 red and the emulated rig run blue).  PNGs are written atomically (temporary file + rename).
@@ -17,11 +18,16 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
-import numpy as np  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.lines import Line2D
 
-from .hdf5 import StoredDesign, StoredRun, StoredSimulation, atomic_output  # noqa: E402
+from ..declare import units_of
+from ..design.synthesis import Design
+from ..design.verify import Verification
+from ..model.statics import Statics
+from ..sim.trace import Metrics, RunStatus, Trace
+from .hdf5 import atomic_output
 
 log = logging.getLogger(__name__)
 
@@ -36,6 +42,8 @@ OTHER_COLORS = ("tab:green", "tab:purple", "tab:brown")
 TITLE_WRAP_CHARS = 160
 WARMUP_COLOR = "0.92"
 REGION_COLOR = "0.85"
+POLE_IMAG_UNITS = "rad/s"
+"""Imaginary parts of the poles (Verification.poles_dense declares '1/s (real part), rad/s (imaginary part)')."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -57,9 +65,9 @@ def _mode_style(mode: str, k: int) -> dict:
     return dict(MODE_STYLE.get(mode, dict(color=OTHER_COLORS[k % len(OTHER_COLORS)], label=mode)))
 
 
-def _run_label(mode: str, run: StoredRun, k: int) -> str:
+def _run_label(mode: str, run: Trace, k: int) -> str:
     lab = _mode_style(mode, k)["label"]
-    return lab if run.status in ("completed", "") else f"{lab}, {run.status}"
+    return lab if _completed(run) else f"{lab}, {run.status}"
 
 
 def _envelope(t: np.ndarray, x: np.ndarray, n_max: int = MAX_LINE_POINTS) -> tuple[np.ndarray, np.ndarray]:
@@ -78,18 +86,18 @@ def _stride(n: int, n_max: int = 4 * MAX_LINE_POINTS) -> slice:
     return slice(None, None, max(1, n // n_max))
 
 
-def _plot_t(ax, run: StoredRun, name: str, **kw):
+def _plot_t(ax, run: Trace, name: str, **kw):
     t, x = _envelope(run.time_s, np.asarray(run.signals[name], dtype=float))
     return ax.plot(t, x, **kw)
 
 
-def _shade_warmup(ax, sim: StoredSimulation) -> None:
-    w = max((float(r.metrics.get("warmup_s", 0.0)) for r in sim.runs.values()), default=0.0)
+def _shade_warmup(ax, metrics: dict[str, Metrics]) -> None:
+    w = max((m.warmup_s for m in metrics.values()), default=0.0)
     if w > 0:
         ax.axvspan(0.0, w, color=WARMUP_COLOR, zorder=0, lw=0)
 
 
-def _domain_lines(ax, d: StoredDesign, label: bool = True) -> None:
+def _domain_lines(ax, d: Design, label: bool = True) -> None:
     lo, hi = d.y_domain_mm
     for k, y in enumerate((lo, hi)):
         ax.axvline(y, color="0.4", ls=":", lw=1.0, label="design domain" if label and k == 0 else None)
@@ -105,15 +113,15 @@ def _limits(values, pad: float = 0.08, floor: float = 0.0) -> tuple[float, float
     return lo - pad * span, hi + pad * span
 
 
-def _completed(run: StoredRun) -> bool:
-    return run.status in ("completed", "")
+def _completed(run: Trace) -> bool:
+    return run.status == RunStatus.COMPLETED
 
 
 def _run_limits(runs, names, pad: float = 0.08, floor: float = 0.0) -> tuple[float, float]:
     """Axis limits from the completed runs only, so that a run that diverged or left the domain
     (drawn, but clipped) does not squash the others; if none completed, the 2-98 % range.
 
-    ``names`` holds signal names or functions of a StoredRun returning an array."""
+    ``names`` holds signal names or functions of a Trace returning an array."""
     def get(r, n):
         return np.asarray(n(r) if callable(n) else r.signals[n], dtype=float)
 
@@ -140,9 +148,9 @@ def _stop_notes(runs) -> list[str]:
             for ln in textwrap.wrap(f"{mode}: {r.message}", TITLE_WRAP_CHARS)]
 
 
-def _static_region(ax, d: StoredDesign, y_range: tuple[float, float] | None = None) -> None:
+def _static_region(ax, d: Statics, y_range: tuple[float, float] | None = None) -> None:
     """Achievable region between the 0 V and v_max static curves (Fig. 3) and the desired profile."""
-    y = d.y_plant_mm
+    y = d.y_mm
     sel = slice(None) if y_range is None else (y >= y_range[0]) & (y <= y_range[1])
     ax.fill_between(y[sel], d.f_eq_0V_N[sel], d.f_eq_vmax_N[sel], color=REGION_COLOR, lw=0,
                     label=f"achievable (0 to {d.v_max_kV:g} kV)")
@@ -154,13 +162,15 @@ def _static_region(ax, d: StoredDesign, y_range: tuple[float, float] | None = No
 # ---------------------------------------------------------------------------------------------
 # Design figures
 # ---------------------------------------------------------------------------------------------
-def design_figures(stored_design: StoredDesign, out_dir: str | Path) -> list[Path]:
+def design_figures(design: Design, spec_name: str, out_dir: str | Path) -> list[Path]:
     """Write the design figures of one stored design; return their paths.
 
     Parameters
     ----------
-    stored_design : StoredDesign
-        From :func:`~dea_ic_cli.io.hdf5.read_design`.
+    design : Design
+        ``DesignFile.design`` from :func:`~dea_ic_cli.io.hdf5.read_design` (statics included).
+    spec_name : str
+        For the titles.
     out_dir : directory (created)
 
     Returns
@@ -168,16 +178,16 @@ def design_figures(stored_design: StoredDesign, out_dir: str | Path) -> list[Pat
     [statics.png, capacitance.png] and verification.png when the design was verified.
     """
     out = Path(out_dir)
-    paths = [_statics_figure(stored_design, out / "statics.png"),
-             _capacitance_figure(stored_design, out / "capacitance.png")]
-    if stored_design.y_dense_mm is not None:
-        paths.append(_verification_figure(stored_design, out / "verification.png"))
+    paths = [_statics_figure(design, spec_name, out / "statics.png"),
+             _capacitance_figure(design, spec_name, out / "capacitance.png")]
+    if design.verification is not None:
+        paths.append(_verification_figure(design, design.verification, spec_name, out / "verification.png"))
     return paths
 
 
-def _design_title(d: StoredDesign, extra: str = "") -> str:
+def _design_title(d: Design, spec_name: str, extra: str = "") -> str:
     """Spec name, status and K on the first line (+ ``extra``), then the advice and warnings, wrapped."""
-    head = f"{d.spec_name}: {d.status}"
+    head = f"{spec_name}: {d.status}"
     if d.K is not None:
         units = d.K_element_units if len(d.K_element_units) == d.K.size else ("",) * d.K.size
         head += ", K = [" + ", ".join(f"{k:.4g} {un}".rstrip() for k, un in zip(d.K, units)) + "]"
@@ -187,29 +197,30 @@ def _design_title(d: StoredDesign, extra: str = "") -> str:
     return "\n".join([head] + lines)
 
 
-def _statics_figure(d: StoredDesign, path: Path) -> Path:
-    u = d.units
-    y = d.y_plant_mm
+def _statics_figure(d: Design, spec_name: str, path: Path) -> Path:
+    s = d.statics
+    y = s.y_mm
+    ylab = _label("displacement y", units_of(Statics, "y_mm"))
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(13, 5.2), layout="constrained")
-    fig.suptitle(_design_title(d), fontsize=10)
+    fig.suptitle(_design_title(d, spec_name), fontsize=10)
 
     # (a) Fig. 2(d): f_eq(y, v) for several voltages, zero-force equilibria, unstable band
     cmap = plt.get_cmap("viridis")
-    nv = d.statics_v_kV.size
-    for k, (v, f) in enumerate(zip(d.statics_v_kV, d.statics_f_eq_N)):
+    nv = s.curve_v_kV.size
+    for k, (v, f) in enumerate(zip(s.curve_v_kV, s.curve_f_eq_N)):
         ax0.plot(y, f, color=cmap(k / max(nv - 1, 1)), lw=1.4, label=f"{v:g} kV")
     ax0.axhline(0.0, color="k", lw=0.7)
-    for band in d.unstable_band_0V_mm:
+    for band in s.unstable_band_0V_mm:
         ax0.axvspan(*band, color="tab:red", alpha=0.10, lw=0)
-    for band in d.unstable_band_vmax_mm:
+    for band in s.unstable_band_vmax_mm:
         ax0.axvspan(*band, fill=False, hatch="//", edgecolor="tab:red", alpha=0.35, lw=0)
-    st = d.equilibria_f0_stable
-    ax0.plot(d.equilibria_f0_y_mm[st], np.zeros(st.sum()), "o", color="k", ms=6, zorder=5)
-    ax0.plot(d.equilibria_f0_y_mm[~st], np.zeros((~st).sum()), "o", mfc="white", mec="k", ms=6, zorder=5)
+    st = s.equilibria_f0_stable.astype(bool)
+    ax0.plot(s.equilibria_f0_y_mm[st], np.zeros(st.sum()), "o", color="k", ms=6, zorder=5)
+    ax0.plot(s.equilibria_f0_y_mm[~st], np.zeros((~st).sum()), "o", mfc="white", mec="k", ms=6, zorder=5)
     _domain_lines(ax0, d, label=False)
     lo, hi = d.y_domain_mm
     inside = (y >= lo) & (y <= hi)
-    ax0.set_ylim(*_limits([d.statics_f_eq_N[:, inside], [0.0]]))
+    ax0.set_ylim(*_limits([s.curve_f_eq_N[:, inside], [0.0]]))
     ax0.set_xlim(y[0], y[-1])
     handles, labels = ax0.get_legend_handles_labels()
     handles += [Line2D([], [], ls="", marker="o", color="k"), Line2D([], [], ls="", marker="o", mfc="white", mec="k"),
@@ -217,53 +228,53 @@ def _statics_figure(d: StoredDesign, path: Path) -> Path:
                 plt.Rectangle((0, 0), 1, 1, fill=False, hatch="//", edgecolor="tab:red", alpha=0.5),
                 Line2D([], [], color="0.4", ls=":")]
     labels += ["stable equilibrium (f = 0)", "unstable equilibrium (f = 0)", "open-loop unstable (0 kV)",
-               f"open-loop unstable ({d.v_max_kV:g} kV)", "design domain"]
+               f"open-loop unstable ({s.v_max_kV:g} kV)", "design domain"]
     ax0.legend(handles, labels, fontsize=8, ncol=2, loc="lower left")
     ax0.set_title("Static characteristics f_eq(y, v) (Fig. 2(d))")
-    ax0.set_xlabel(_label("displacement y", u.get("y_plant_mm")))
-    ax0.set_ylabel(_label("external force f", u.get("statics_f_eq_N")))
+    ax0.set_xlabel(ylab)
+    ax0.set_ylabel(_label("external force f", units_of(Statics, "curve_f_eq_N")))
     ax0.grid(alpha=0.3)
 
     # (b) Fig. 3: achievable region, desired profile, force range of the experiment
-    _static_region(ax1, d)
-    if d.region_f_N is not None:
-        ins = d.region_inside.astype(bool)
-        ax1.plot(d.region_y_star_mm[ins], d.region_f_N[ins], color="tab:green", lw=3.5, alpha=0.6,
+    _static_region(ax1, s)
+    r = s.region
+    if r is not None:
+        ins = r.inside.astype(bool)
+        ax1.plot(r.y_star_mm[ins], r.f_N[ins], color="tab:green", lw=3.5, alpha=0.6,
                  label="profile over the force range (inside)")
-        out = ~ins & np.isfinite(d.region_y_star_mm)
+        out = ~ins & np.isfinite(r.y_star_mm)
         if out.any():
-            ax1.plot(d.region_y_star_mm[out], d.region_f_N[out], "x", color="tab:red", ms=4,
+            ax1.plot(r.y_star_mm[out], r.f_N[out], "x", color="tab:red", ms=4,
                      label="profile outside the achievable region")
-        for k, f in enumerate((d.region_f_N.min(), d.region_f_N.max())):
+        for k, f in enumerate((r.f_N.min(), r.f_N.max())):
             ax1.axhline(f, color="tab:green", lw=0.9, ls=(0, (4, 3)),
                         label="force range of the experiment" if k == 0 else None)
-    if d.reachable_mm is not None:  # a bar along the bottom: the y-interval, not a force region
-        ax1.axvspan(*d.reachable_mm, ymin=0.0, ymax=0.03, color="tab:orange", alpha=0.7, lw=0,
+    if s.reachable_mm is not None:  # a bar along the bottom: the y-interval, not a force region
+        ax1.axvspan(*s.reachable_mm, ymin=0.0, ymax=0.03, color="tab:orange", alpha=0.7, lw=0,
                     label="reachable static equilibria")
     _domain_lines(ax1, d)
-    if d.region_f_N is not None:  # zoom on the forces the experiment applies
-        ax1.set_ylim(*_limits([d.region_f_N, [0.0]], pad=0.6))
+    if r is not None:  # zoom on the forces the experiment applies
+        ax1.set_ylim(*_limits([r.f_N, [0.0]], pad=0.6))
     else:
-        ax1.set_ylim(*_limits([d.profile_f_N[inside], [0.0]], pad=0.25))
+        ax1.set_ylim(*_limits([s.profile_f_N[inside], [0.0]], pad=0.25))
     ax1.set_xlim(max(y[0], lo - 0.5), min(y[-1], hi + 0.5))
     ax1.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax1.set_title("Achievable region and desired profile (Fig. 3)")
-    ax1.set_xlabel(_label("displacement y", u.get("y_plant_mm")))
-    ax1.set_ylabel(_label("external force f", u.get("profile_f_N")))
+    ax1.set_xlabel(ylab)
+    ax1.set_ylabel(_label("external force f", units_of(Statics, "profile_f_N")))
     ax1.grid(alpha=0.3)
     return _save(fig, path)
 
 
-def _capacitance_figure(d: StoredDesign, path: Path) -> Path:
-    u = d.units
-    y = d.y_plant_mm
+def _capacitance_figure(d: Design, spec_name: str, path: Path) -> Path:
+    s = d.statics
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.2), layout="constrained")
-    fig.suptitle(f"{d.spec_name}: electrical model of the {d.plant_kind} plant (RC circuit (33))")
+    fig.suptitle(f"{spec_name}: electrical model of the {s.plant_kind} plant (RC circuit (33))")
     for ax, key, name in ((ax0, "Ce_nF", "capacitance Ce"), (ax1, "Re_kohm", "resistance Re")):
-        ax.plot(y, d.plant_functions[key], color="tab:blue", lw=1.6, label=f"{name}(y)")
+        ax.plot(s.y_mm, getattr(s, key), color="tab:blue", lw=1.6, label=f"{name}(y)")
         ax.axvspan(*d.y_domain_mm, color="tab:green", alpha=0.08, lw=0, label="design domain")
-        ax.set_xlabel(_label("displacement y", u.get("y_plant_mm")))
-        ax.set_ylabel(_label(name, u.get(key)))
+        ax.set_xlabel(_label("displacement y", units_of(Statics, "y_mm")))
+        ax.set_ylabel(_label(name, units_of(Statics, key)))
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="upper left")
     ax0.set_title("Equivalent capacitance (Fig. 5)")
@@ -271,49 +282,48 @@ def _capacitance_figure(d: StoredDesign, path: Path) -> Path:
     return _save(fig, path)
 
 
-def _verification_figure(d: StoredDesign, path: Path) -> Path:
-    u = d.units
-    yd = d.y_dense_mm
-    ylab = _label("displacement y", u.get("y_dense_mm"))
+def _verification_figure(d: Design, v: Verification, spec_name: str, path: Path) -> Path:
+    yd = v.y_dense_mm
+    ylab = _label("displacement y", units_of(Verification, "y_dense_mm"))
     fig, axs = plt.subplots(2, 2, figsize=(12, 8), layout="constrained")
-    verdict = "passed" if d.verification_passed else "FAILED"
-    fig.suptitle(_design_title(d, f"; verification {verdict}"), fontsize=10)
+    verdict = "passed" if v.passed else "FAILED"
+    fig.suptitle(_design_title(d, spec_name, f"; verification {verdict}"), fontsize=10)
 
     ax = axs[0, 0]
-    ax.plot(yd, d.lmi24_max_eig_dense, color="tab:blue", lw=1.4, label=f"dense grid ({yd.size} points)")
-    ax.plot(d.y_grid_mm, d.lmi24_max_eig_grid, "o", color="tab:orange", ms=4, label=f"design grid ({d.y_grid_mm.size})")
+    ax.plot(yd, v.lmi24_max_eig_dense, color="tab:blue", lw=1.4, label=f"dense grid ({yd.size} points)")
+    ax.plot(d.y_grid_mm, v.lmi24_max_eig_grid, "o", color="tab:orange", ms=4, label=f"design grid ({d.y_grid_mm.size})")
     ax.axhline(0.0, color="k", lw=0.9, label="limit (< 0)")
     ax.set_title("LMI (24): largest eigenvalue")
     ax.set_xlabel(ylab)
-    ax.set_ylabel(_label("max eig (24)", u.get("lmi24_max_eig_dense")))
+    ax.set_ylabel(_label("max eig (24)", units_of(Verification, "lmi24_max_eig_dense")))
 
     ax = axs[0, 1]
-    ax.plot(yd, d.hinf_dense, color="tab:blue", lw=1.4, label="frozen-point ||T_fz||_inf")
+    ax.plot(yd, v.hinf_dense, color="tab:blue", lw=1.4, label="frozen-point ||T_fz||_inf")
     ax.axhline(d.lam, color="tab:red", lw=1.2, ls="--", label=f"lambda = {d.lam:g}")
-    ax.set_ylim(0.0, 1.15 * max(d.lam, float(np.nanmax(d.hinf_dense))))
+    ax.set_ylim(0.0, 1.15 * max(d.lam, float(np.nanmax(v.hinf_dense))))
     ax.set_title("Frozen-point H-infinity norm f -> z")
     ax.set_xlabel(ylab)
-    ax.set_ylabel(_label("H-inf norm", u.get("hinf_dense")))
+    ax.set_ylabel(_label("H-inf norm", units_of(Verification, "hinf_dense")))
 
     ax = axs[1, 0]
-    re = d.poles_dense.real
+    re = v.poles_dense.real
     sc = None
     for j in range(re.shape[1]):
-        sc = ax.scatter(yd, re[:, j], c=np.abs(d.poles_dense.imag[:, j]), s=4, cmap="plasma",
-                        vmin=0.0, vmax=max(float(np.abs(d.poles_dense.imag).max()), 1e-9))
+        sc = ax.scatter(yd, re[:, j], c=np.abs(v.poles_dense.imag[:, j]), s=4, cmap="plasma",
+                        vmin=0.0, vmax=max(float(np.abs(v.poles_dense.imag).max()), 1e-9))
     ax.set_yscale("symlog", linthresh=1.0)
     ax.axhline(0.0, color="k", lw=0.9)
-    fig.colorbar(sc, ax=ax, label=_label("|imaginary part|", u.get("poles_dense_imag")))
+    fig.colorbar(sc, ax=ax, label=_label("|imaginary part|", POLE_IMAG_UNITS))
     ax.set_title(f"Frozen closed-loop poles (15), (18): real parts ({re.shape[1]} per point)")
     ax.set_xlabel(ylab)
-    ax.set_ylabel(_label("Re(pole)", u.get("poles_dense")))
+    ax.set_ylabel(_label("Re(pole)", units_of(Verification, "spectral_abscissa_dense")))
 
     ax = axs[1, 1]
-    ax.plot(yd, d.spectral_abscissa_dense, color="tab:blue", lw=1.4, label="max Re(pole)")
+    ax.plot(yd, v.spectral_abscissa_dense, color="tab:blue", lw=1.4, label="max Re(pole)")
     ax.axhline(0.0, color="k", lw=0.9, label="limit (< 0)")
     ax.set_title("Spectral abscissa of the frozen closed loop")
     ax.set_xlabel(ylab)
-    ax.set_ylabel(_label("spectral abscissa", u.get("spectral_abscissa_dense")))
+    ax.set_ylabel(_label("spectral abscissa", units_of(Verification, "spectral_abscissa_dense")))
     for ax in axs.ravel():
         ax.grid(alpha=0.3)
         if ax is not axs[1, 0]:
@@ -334,26 +344,27 @@ def _plot_true_and_sensed_y(ax, runs, n: int) -> None:
         _plot_t(ax, run, "y", color=st["color"], lw=1.1, zorder=_z(k, n), label=f"true y, {st['label']}")
 
 
-def simulation_figures(stored_design: StoredDesign, stored_sim: StoredSimulation, out_dir: str | Path) -> list[Path]:
+def simulation_figures(design: Design, runs: dict[str, Trace], metrics: dict[str, Metrics], spec_name: str,
+                       out_dir: str | Path) -> list[Path]:
     """Write ``run_<spec>.png`` (Figs. 8-10 layout) and ``sensing_<spec>.png``; return their paths.
 
     Parameters
     ----------
-    stored_design : StoredDesign
-        Supplies the static curves, the desired profile and v_max for the trajectory panel.
-    stored_sim : StoredSimulation
-        All its runs go into the same figures (ideal red, rig blue).
+    design : Design
+        The design the runs used (``TracesFile.design``): static curves, desired profile, v_max.
+    runs, metrics : dict mode -> Trace, Metrics
+        All runs go into the same figures (ideal red, rig blue).
+    spec_name : str
     out_dir : directory (created)
     """
     out = Path(out_dir)
-    name = stored_sim.spec_name
-    return [_run_figure(stored_design, stored_sim, out / f"run_{name}.png"),
-            _sensing_figure(stored_design, stored_sim, out / f"sensing_{name}.png")]
+    items = list(runs.items())
+    return [_run_figure(design, items, metrics, spec_name, out / f"run_{spec_name}.png"),
+            _sensing_figure(design, items, metrics, spec_name, out / f"sensing_{spec_name}.png")]
 
 
-def _metric_text(sim: StoredSimulation, key: str, fmt: str) -> str:
-    parts = [f"{m} {r.metrics[key]:{fmt}}" for m, r in sim.runs.items() if key in r.metrics]
-    return ", ".join(parts)
+def _metric_text(metrics: dict[str, Metrics], key: str, fmt: str) -> str:
+    return ", ".join(f"{m} {getattr(x, key):{fmt}}" for m, x in metrics.items())
 
 
 def _legend_below(ax, ncol: int = 2) -> None:
@@ -370,19 +381,20 @@ def _z(k: int, n: int) -> float:
     return 3.0 + (n - k)
 
 
-def _run_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
-    runs = list(sim.runs.items())
+def _run_figure(design: Design, runs: list[tuple[str, Trace]], metrics: dict[str, Metrics], spec_name: str,
+                path: Path) -> Path:
+    d = design.statics
     n = len(runs)
     first = runs[0][1] if runs else None
     un = first.units if first is not None else {}
     fig, axs = plt.subplots(2, 2, figsize=(14, 10), layout="constrained")
-    head = (f"{sim.spec_name}: interaction control, {d.profile_kind} profile (k* = {d.k_star_N_per_mm:g} N/mm, "
+    head = (f"{spec_name}: interaction control, {d.profile_kind} profile (k* = {d.k_star_N_per_mm:g} N/mm, "
             f"y0* = {d.y0_star_mm:g} mm); " + ", ".join(_run_label(m, r, k) for k, (m, r) in enumerate(runs)))
     fig.suptitle("\n".join([head] + _stop_notes(runs)), fontsize=10)
     ax_f, ax_y, ax_e, ax_fy = axs[0, 0], axs[0, 1], axs[1, 0], axs[1, 1]
     for ax in (ax_f, ax_y, ax_e):
-        _shade_warmup(ax, sim)
-    tlab = _label("time t", un.get("time_s"))
+        _shade_warmup(ax, metrics)
+    tlab = _label("time t", units_of(Trace, "time_s"))
 
     # (a) reference and measured force
     if first is not None:
@@ -412,7 +424,7 @@ def _run_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
         _plot_t(ax_e, run, "e_i_true", color=st["color"], lw=0.9, zorder=_z(k, n), label=_run_label(mode, run, k))
     ax_e.axhline(0.0, color="k", lw=0.7)
     ax_e.set_ylim(*_run_limits(runs, ("e_i_true",)))
-    rms = _metric_text(sim, "rms_e_i_mm", ".3g")
+    rms = _metric_text(metrics, "rms_e_i_mm", ".3g")
     ax_e.set_title("Interaction error y - y* (11)" + (f"; RMS [mm]: {rms}" if rms else ""))
     ax_e.set_xlabel(tlab)
     ax_e.set_ylabel(_label("interaction error e_i", un.get("e_i_true")))
@@ -444,23 +456,24 @@ def _run_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
     return _save(fig, path)
 
 
-def _sensing_error(run: StoredRun) -> np.ndarray:
+def _sensing_error(run: Trace) -> np.ndarray:
     return np.asarray(run.signals["y_hat"], dtype=float) - np.asarray(run.signals["y"], dtype=float)
 
 
-def _has_estimate(run: StoredRun, name: str) -> bool:
+def _has_estimate(run: Trace, name: str) -> bool:
     x = np.asarray(run.signals.get(name, np.zeros(0)), dtype=float)
     return bool(x.size and np.isfinite(x).any() and np.nanmax(np.abs(x)) > 0)
 
 
-def _sensing_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
-    runs = list(sim.runs.items())
+def _sensing_figure(design: Design, runs: list[tuple[str, Trace]], metrics: dict[str, Metrics], spec_name: str,
+                    path: Path) -> Path:
+    d = design.statics
     n = len(runs)
     un = runs[0][1].units if runs else {}
     fig, axs = plt.subplots(4, 1, figsize=(13, 11), sharex=True, layout="constrained")
-    fig.suptitle("\n".join([f"{sim.spec_name}: self-sensing and voltage"] + _stop_notes(runs)), fontsize=10)
+    fig.suptitle("\n".join([f"{spec_name}: self-sensing and voltage"] + _stop_notes(runs)), fontsize=10)
     for ax in axs:
-        _shade_warmup(ax, sim)
+        _shade_warmup(ax, metrics)
 
     ax = axs[0]
     _plot_true_and_sensed_y(ax, runs, n)
@@ -476,7 +489,7 @@ def _sensing_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
     ax.axhline(0.0, color="k", lw=0.7)
     sensed = [(m, r) for m, r in runs if not np.array_equal(r.signals["y_hat"], r.signals["y"])]
     ax.set_ylim(*_run_limits(sensed, (_sensing_error,), floor=1e-3))
-    srms = _metric_text(sim, "sensing_rms_mm", ".3g")
+    srms = _metric_text(metrics, "sensing_rms_mm", ".3g")
     ax.set_title("Self-sensing error y_hat - y" + (f"; RMS [mm]: {srms}" if srms else ""))
     ax.set_ylabel(_label("sensing error", un.get("y_hat")))
 
@@ -489,7 +502,7 @@ def _sensing_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
             continue
         st = _mode_style(mode, k)
         _plot_t(ax, run, "Ce_hat", color=st["color"], lw=0.8, zorder=2, label=f"Ce_hat (RLS (34)), {mode}")
-        model = np.interp(run.signals["y"], d.y_plant_mm, d.plant_functions["Ce_nF"])  # stored Ce(y) curve
+        model = np.interp(run.signals["y"], d.y_mm, d.Ce_nF)  # stored Ce(y) curve
         t, c = _envelope(run.time_s, model)
         ax.plot(t, c, color="k", lw=1.0, ls="--", zorder=10, label=f"plant Ce(y) at the true y, {mode}")
     if estimated:
@@ -497,7 +510,7 @@ def _sensing_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
     else:
         ax.text(0.5, 0.5, "no capacitance estimate in these runs", ha="center", va="center", transform=ax.transAxes)
     ax.set_title("Estimated capacitance")
-    ax.set_ylabel(_label("capacitance", un.get("Ce_hat", d.units.get("Ce_nF"))))
+    ax.set_ylabel(_label("capacitance", un.get("Ce_hat", units_of(Statics, "Ce_nF"))))
 
     ax = axs[3]
     for k, (mode, run) in enumerate(runs):
@@ -508,7 +521,7 @@ def _sensing_figure(d: StoredDesign, sim: StoredSimulation, path: Path) -> Path:
     ax.set_ylim(bottom=min(0.0, ax.get_ylim()[0]), top=1.08 * d.v_max_kV)
     ax.set_title("Voltage")
     ax.set_ylabel(_label("voltage", un.get("v_cmd")))
-    ax.set_xlabel(_label("time t", un.get("time_s")))
+    ax.set_xlabel(_label("time t", units_of(Trace, "time_s")))
     for ax in axs:
         _mark_stops(ax, runs)
         ax.grid(alpha=0.3)

@@ -7,10 +7,11 @@ Arrays carry the grid point on axis 0.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..declare import declared
 from .plant import Plant
 from .profiles import Profile
 from .shaping import ShapingFilter
@@ -26,34 +27,32 @@ STATE_UNITS_DYNAMIC = ("mm s", "mm", "mm/s", "mm", "mm/s")
 class AugmentedPlant:
     """Augmented plant (15) on a grid of y (p = y).
 
-    Attributes
-    ----------
-    y_mm : (N,)
-        Grid points.
-    A_a : (N, n_a, n_a)
-    B_fa, B_y0a, B_ua, C_za : (N, n_a)
-    D_fa, D_y0a : (N,)
-    C_ma : (n_m, n_a)
-        Selects x_m from x_a, Eq. (14).
-    n_s, n_i : int
-        Shaping-filter and profile state counts.
-    state_names, state_units : tuple of str
-        Names and units of x_a.
+    Every field declares its units, description and equation (``field(metadata=...)``);
+    arrays carry the grid point on axis 0.
     """
 
-    y_mm: np.ndarray
-    A_a: np.ndarray
-    B_fa: np.ndarray
-    B_y0a: np.ndarray
-    B_ua: np.ndarray
-    C_za: np.ndarray
-    D_fa: np.ndarray
-    D_y0a: np.ndarray
-    C_ma: np.ndarray
-    n_s: int
-    n_i: int
-    state_names: tuple[str, ...]
-    state_units: tuple[str, ...]
+    y_mm: np.ndarray = field(metadata=declared("mm", "grid of the scheduling parameter p = y", shape="(N,)"))
+    A_a: np.ndarray = field(metadata=declared(
+        "mixed (row/column units follow state_units)", "augmented state matrix, axis 0 = grid point", "(13), (15)",
+        shape="(N, n_a, n_a)"))
+    B_fa: np.ndarray = field(metadata=declared(
+        "mixed (state_units) per N", "force input, axis 0 = grid point", "(13), (15)", shape="(N, n_a)"))
+    B_y0a: np.ndarray = field(metadata=declared(
+        "mixed (state_units) per mm", "y0* input, axis 0 = grid point", "(13)", shape="(N, n_a)"))
+    B_ua: np.ndarray = field(metadata=declared(
+        "mixed (state_units) per kV^2", "control input u = v^2, axis 0 = grid point", "(13), (15)", shape="(N, n_a)"))
+    C_za: np.ndarray = field(metadata=declared(
+        "N per unit of each x_a entry", "performance output z, axis 0 = grid point", "(13), (15)", shape="(N, n_a)"))
+    D_fa: np.ndarray = field(metadata=declared(
+        "N/N", "feedthrough f -> z, axis 0 = grid point", "(13), (15)", shape="(N,)"))
+    D_y0a: np.ndarray = field(metadata=declared(
+        "N/mm", "feedthrough y0* -> z, axis 0 = grid point", "(13)", shape="(N,)"))
+    C_ma: np.ndarray = field(metadata=declared("-", "selects x_m from x_a", "(14)", shape="(n_m, n_a)"))
+    n_s: int = field(metadata=declared("-", "number of shaping-filter states x_s", "(12)"))
+    n_i: int = field(metadata=declared(
+        "-", "number of profile states x_i (2 for the mass-spring-damper (10), else 0)", "(8)"))
+    state_names: tuple[str, ...] = field(metadata=declared("-", "names of the augmented states x_a", "(16)"))
+    state_units: tuple[str, ...] = field(metadata=declared("-", "unit of each augmented state x_a", "(16)"))
 
     @property
     def n_a(self) -> int:

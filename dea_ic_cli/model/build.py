@@ -30,10 +30,13 @@ def plant_from_spec(ps: PlantSpec) -> Plant:
 def profile_from_spec(ps: ProfileSpec) -> Profile:
     """Profile (8) from its spec; a msd given as (tau, delta) is converted as in Sec. IV-E."""
     if ps.kind == "msd":
-        if ps.tau_s is not None:
+        if ps.tau_s is not None and ps.delta is not None:
             m, b = msd_from_tau_delta(ps.k_star_N_per_mm, ps.tau_s, ps.delta)
-        else:
+        elif ps.m_star_N_s2_per_mm is not None and ps.b_star_N_s_per_mm is not None:
             m, b = ps.m_star_N_s2_per_mm, ps.b_star_N_s_per_mm
+        else:  # parse_spec's cross-checks refuse such a spec; reached only by hand-built ProfileSpecs
+            raise SpecError("profile: a msd profile needs either (m_star_N_s2_per_mm, b_star_N_s_per_mm) or "
+                            "(tau_s, delta)")
         return Profile("msd", ps.k_star_N_per_mm, ps.y0_star_mm, m_star_N_s2_per_mm=m, b_star_N_s_per_mm=b)
     return Profile(ps.kind, ps.k_star_N_per_mm, ps.y0_star_mm, alpha_per_mm=ps.alpha_per_mm if ps.kind != "linear" else 0.0)
 

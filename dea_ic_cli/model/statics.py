@@ -7,16 +7,26 @@ stable where f_eq falls with y and open-loop unstable where it rises.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import brentq
 
+from ..declare import declared
 from .plant import Plant
 from .profiles import Profile
 
 SCAN_POINTS = 4001
 """Resolution of the y scans (4001 points over a few mm: ~1 um steps)."""
+
+PLOT_POINTS = 601
+"""Samples of the plant functions and static curves kept for the report (~10 um steps over 6 mm)."""
+
+CURVE_VOLTAGES_KV = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5)
+"""Voltages of the static curves of Fig. 2(d); those at or above v_max are dropped and v_max added."""
+
+VOLTAGE_EPS_KV = 1e-9
+"""A listed voltage this close below v_max counts as v_max (it is not drawn twice)."""
 
 
 @dataclass(frozen=True)
@@ -92,18 +102,16 @@ def desired_displacement(profile: Profile, f_N, y_range_mm: tuple[float, float])
 class RegionCheck:
     """Whether the desired profile stays between the 0 V and v_max static curves (Fig. 3).
 
-    Attributes
-    ----------
-    f_N : (n,) forces checked
-    y_star_mm : (n,) desired displacement at each force
-    inside : (n,) bool
-    v_needed_kV : (n,) static voltage that holds y* under f (nan outside)
+    Fields declare their units (axis 0 = force checked).
     """
 
-    f_N: np.ndarray
-    y_star_mm: np.ndarray
-    inside: np.ndarray
-    v_needed_kV: np.ndarray
+    f_N: np.ndarray = field(metadata=declared("N", "forces checked", shape="(n_f,)"))
+    y_star_mm: np.ndarray = field(metadata=declared(
+        "mm", "desired displacement at each force (nan: none in the scan)", "(2), (9)", shape="(n_f,)"))
+    inside: np.ndarray = field(metadata=declared(
+        "-", "the desired point lies between the 0 V and v_max static curves", shape="(n_f,)"))
+    v_needed_kV: np.ndarray = field(metadata=declared(
+        "kV", "static voltage that holds y* under f (nan outside)", shape="(n_f,)"))
 
     @property
     def ok(self) -> bool:
@@ -125,3 +133,113 @@ def profile_region_check(plant: Plant, profile: Profile, f_range_N: tuple[float,
     beta = plant.beta_N_per_kV2(yv)
     u = np.where(inside, (f - lo) / beta, np.nan)
     return RegionCheck(f, ys, inside, np.sqrt(np.clip(u, 0, None)))
+
+
+@dataclass(frozen=True)
+class Statics:
+    """The static analysis the design rests on and the report draws (Fig. 2(d), 3, 5).
+
+    Computed once by :func:`static_analysis` (the synthesis does it and keeps it in
+    ``Design.statics``); every field declares its units.  Curves are sampled on ``y_mm``.
+    """
+
+    plant_kind: str = field(metadata=declared("-", "'reference' (physical model) or 'identified' (polynomial fit)"))
+    v_max_kV: float = field(metadata=declared("kV", "voltage limit of the spec"))
+    y_mm: np.ndarray = field(metadata=declared("mm", "displacement scan of the curves below", shape="(n_y,)"))
+    a21: np.ndarray = field(metadata=declared("1/s^2", "a21(y), stiffness term of A(y) on y_mm", "(4)", shape="(n_y,)"))
+    a22: np.ndarray = field(metadata=declared("1/s", "a22(y), damping term of A(y) on y_mm", "(4)", shape="(n_y,)"))
+    a23: np.ndarray = field(metadata=declared(
+        "mm/s^2", "a23(y), viscoelastic coupling of A(y) on y_mm", "(4)", shape="(n_y,)"))
+    a31: np.ndarray = field(metadata=declared(
+        "1/(mm s)", "a31(y), viscoelastic strain rate per displacement on y_mm", "(4)", shape="(n_y,)"))
+    a33: np.ndarray = field(metadata=declared(
+        "1/s", "a33(y), viscoelastic relaxation rate on y_mm", "(4)", shape="(n_y,)"))
+    b21: np.ndarray = field(metadata=declared(
+        "mm/(s^2 kV^2)", "b21(y), acceleration per unit u = v^2 on y_mm", "(6)", shape="(n_y,)"))
+    Ce_nF: np.ndarray = field(metadata=declared(
+        "nF", "equivalent capacitance Ce(y) of the RC model on y_mm (Fig. 5)", "(33)", shape="(n_y,)"))
+    Re_kohm: np.ndarray = field(metadata=declared(
+        "kOhm", "equivalent series resistance Re(y) of the RC model on y_mm", "(33)", shape="(n_y,)"))
+    f_eq_0V_N: np.ndarray = field(metadata=declared(
+        "N", "static blocking force f_eq(y, 0) on y_mm", "(1), (3)-(4)", shape="(n_y,)"))
+    f_eq_vmax_N: np.ndarray = field(metadata=declared(
+        "N", "static blocking force f_eq(y, v_max) on y_mm", "(1), (3)-(4)", shape="(n_y,)"))
+    curve_v_kV: np.ndarray = field(metadata=declared("kV", "voltages of the rows of curve_f_eq_N", shape="(n_v,)"))
+    curve_f_eq_N: np.ndarray = field(metadata=declared(
+        "N", "static curves f_eq(y, v), axis 0 = voltage (curve_v_kV), axis 1 = y_mm (Fig. 2(d))", "(1), (3)-(4)",
+        shape="(n_v, n_y)"))
+    equilibria_f0_v_kV: np.ndarray = field(metadata=declared(
+        "kV", "voltage of each zero-force equilibrium", shape="(n_e,)"))
+    equilibria_f0_y_mm: np.ndarray = field(metadata=declared(
+        "mm", "zero-force equilibria, f_eq(y, v) = 0", shape="(n_e,)"))
+    equilibria_f0_stable: np.ndarray = field(metadata=declared(
+        "-", "open-loop stable under constant force (f_eq falls with y)", shape="(n_e,)"))
+    unstable_band_0V_mm: np.ndarray = field(metadata=declared(
+        "mm", "intervals (y_start, y_end) where the 0 V static curve rises with y (open-loop unstable), axis 0 = "
+        "interval", shape="(n_b, 2)"))
+    unstable_band_vmax_mm: np.ndarray = field(metadata=declared(
+        "mm", "intervals (y_start, y_end) where the v_max static curve rises with y, axis 0 = interval",
+        shape="(n_b, 2)"))
+    profile_kind: str = field(metadata=declared("-", "desired behaviour: linear, softening, stiffening or msd", "(8)"))
+    k_star_N_per_mm: float = field(metadata=declared("N/mm", "desired stiffness k* at y0*", "(2), (9)"))
+    y0_star_mm: float = field(metadata=declared("mm", "desired displacement at zero force", "(2)"))
+    profile_f_N: np.ndarray = field(metadata=declared(
+        "N", "desired static force k*(y) (y0* - y) on y_mm", "(2), (9)", shape="(n_y,)"))
+    reachable_mm: np.ndarray | None = field(default=None, metadata=declared(
+        "mm", "interval (y_lo, y_hi) of every static equilibrium for the force range and u in [0, v_max^2] (absent "
+        "without a force range)", shape="(2,)"))
+    region: RegionCheck | None = field(default=None, metadata=declared(
+        "-", "achievable-region check of the profile over the force range (absent without a force range)"))
+
+
+def static_analysis(plant: Plant, profile: Profile, v_max_kV: float, scan_mm: tuple[float, float],
+                    f_range_N: tuple[float, float] | None = None, n_points: int = PLOT_POINTS) -> Statics:
+    """Static curves, equilibria, unstable bands, reachable interval and region check, once.
+
+    Parameters
+    ----------
+    plant, profile : the model
+    v_max_kV : float
+    scan_mm : (y_lo, y_hi)
+        Range of the scans (the synthesis takes 0.05-6 mm for the physical plant, widened to the
+        design domain, and the design domain for an identified polynomial plant).
+    f_range_N : (f_lo, f_hi) or None
+        Force range of the experiment; without it there is no region check and no reachable interval.
+    n_points : int
+        Samples of the stored curves.
+
+    Returns
+    -------
+    Statics
+
+    Notes
+    -----
+    Static curves are f_eq(y, v) (the steady state of (3)-(4), i.e. (1)); the desired profile is
+    k*(y) (y0* - y), Eqs. (2), (9).
+    """
+    y = np.linspace(*scan_mm, n_points)
+    volts = [v for v in CURVE_VOLTAGES_KV if v < v_max_kV - VOLTAGE_EPS_KV] + [float(v_max_kV)]
+    eqs = [(v, e.y_mm, e.stable) for v in volts for e in equilibria(plant, 0.0, v, scan_mm)]
+    region = reach = None
+    if f_range_N is not None:
+        region = profile_region_check(plant, profile, f_range_N, v_max_kV, scan_mm)
+        r = reachable_interval(plant, (min(f_range_N), max(f_range_N)), v_max_kV, scan_mm)
+        reach = None if r is None else np.array(r, dtype=float)
+
+    def bands(v: float) -> np.ndarray:
+        return np.array(unstable_band(plant, v, scan_mm), dtype=float).reshape(-1, 2)
+
+    return Statics(
+        plant_kind=plant.kind, v_max_kV=float(v_max_kV), y_mm=y,
+        a21=plant.a21(y), a22=plant.a22(y), a23=plant.a23(y), a31=plant.a31(y), a33=plant.a33(y),
+        b21=plant.b21(y), Ce_nF=plant.Ce_nF(y), Re_kohm=plant.Re_kohm(y),
+        f_eq_0V_N=plant.f_eq(y, 0.0), f_eq_vmax_N=plant.f_eq(y, v_max_kV),
+        curve_v_kV=np.array(volts), curve_f_eq_N=np.array([plant.f_eq(y, v) for v in volts]),
+        equilibria_f0_v_kV=np.array([e[0] for e in eqs], dtype=float),
+        equilibria_f0_y_mm=np.array([e[1] for e in eqs], dtype=float),
+        equilibria_f0_stable=np.array([e[2] for e in eqs], dtype=bool),
+        unstable_band_0V_mm=bands(0.0), unstable_band_vmax_mm=bands(v_max_kV),
+        profile_kind=profile.kind, k_star_N_per_mm=float(profile.k_star_N_per_mm),
+        y0_star_mm=float(profile.y0_star_mm), profile_f_N=profile.static_force(y),
+        reachable_mm=reach, region=region,
+    )

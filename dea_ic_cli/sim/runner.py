@@ -33,8 +33,7 @@ from ..spec import ForceSpec, RigSpec, SensingSpec, SimulationSpec
 from . import kernel as kn
 from .forces import force_reference
 from .tables import Y_TABLE_MAX_MM, Y_TABLE_MIN_MM, tabulate
-from .trace import SIGNALS, Metrics, Trace
-
+from .trace import SIGNALS, Metrics, RunStatus, Trace
 
 logger = logging.getLogger(__name__)
 
@@ -53,7 +52,8 @@ MODES = ("ideal", "rig")
 OBSERVER_DAMPING = 0.7
 """Damping ratio of the observer's error dynamics (before the plant's own local stiffness)."""
 
-STATUS_NAMES = {kn.STATUS_COMPLETED: "completed", kn.STATUS_DIVERGED: "diverged", kn.STATUS_LEFT_DOMAIN: "left_domain"}
+STATUS_NAMES = {kn.STATUS_COMPLETED: RunStatus.COMPLETED, kn.STATUS_DIVERGED: RunStatus.DIVERGED,
+                kn.STATUS_LEFT_DOMAIN: RunStatus.LEFT_DOMAIN}
 
 
 def _scalar(fun, y: float) -> float:

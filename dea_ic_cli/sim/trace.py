@@ -1,10 +1,15 @@
-"""Named results of a simulation run: the time traces and the metrics computed from them."""
+"""Named results of a simulation run: the time traces and the metrics computed from them, and
+the sink protocol through which a run hands its samples to storage."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Protocol
 
 import numpy as np
+
+from ..declare import declared
 
 # name -> (unit, description); the order is the storage order.
 SIGNALS: dict[str, tuple[str, str]] = {
@@ -36,38 +41,37 @@ SIGNALS: dict[str, tuple[str, str]] = {
 }
 
 
+
+
+class RunStatus(StrEnum):
+    """How a run ended (the strings are what files and JSON hold)."""
+
+    COMPLETED = "completed"
+    DIVERGED = "diverged"
+    LEFT_DOMAIN = "left_domain"
+
+
 @dataclass(frozen=True)
 class Trace:
-    """Time traces of one run (mode 'ideal' or 'rig').
+    """Time traces of one run (mode 'ideal' or 'rig'); every field declares its units.
 
-    Attributes
-    ----------
-    mode : str
-    time_s : (n,)
-        Sample times (acquisition rate, or every ``decimate``-th sample).
-    signals : dict name -> (n,) array
-        Keys of :data:`SIGNALS`; units in ``SIGNALS[name][0]``.
-    status : {'completed', 'diverged', 'left_domain'}
-    message : str
-        Why the run stopped early ('' when completed).
-    rates_hz : dict
-        'acquisition', 'control', 'force_loop', 'plant' (integration) rates.
-    decimate : int
-    scheme : str
-        One-line statement of the discretisation used.
-    wall_s : float
-        Wall-clock seconds of the run (kernel only).
+    ``signals`` holds the keys of :data:`SIGNALS`, each an (n,) array over the samples of
+    ``time_s`` (axis 0 = stored sample).
     """
 
-    mode: str
-    time_s: np.ndarray
-    signals: dict[str, np.ndarray]
-    status: str = "completed"
-    message: str = ""
-    rates_hz: dict[str, float] = field(default_factory=dict)
-    decimate: int = 1
-    scheme: str = ""
-    wall_s: float = 0.0
+    mode: str = field(metadata=declared("-", "'ideal' (the paper's simulation) or 'rig' (the emulated experiment)"))
+    time_s: np.ndarray = field(metadata=declared(
+        "s", "sample times (acquisition rate, or every decimate-th sample)", shape="(n,)"))
+    signals: dict[str, np.ndarray] = field(metadata=declared(
+        "per signal", "recorded signals, axis 0 = stored sample", shape="(n,) each", items=SIGNALS))
+    status: RunStatus = field(default=RunStatus.COMPLETED, metadata=declared("-", "completed, diverged or left_domain"))
+    message: str = field(default="", metadata=declared("-", "why the run stopped early ('' when completed)"))
+    rates_hz: dict[str, float] = field(default_factory=dict, metadata=declared(
+        "Hz", "'acquisition', 'control', 'force_loop', 'plant' (integration) and 'electrical' (substep) rates"))
+    decimate: int = field(default=1, metadata=declared("-", "every decimate-th acquisition sample is stored"))
+    scheme: str = field(default="", metadata=declared("-", "one-line statement of the discretisation used"))
+    wall_s: float = field(default=0.0, metadata=declared(
+        "s", "wall-clock seconds of the run (kernel only)", volatile=True))
 
     @property
     def units(self) -> dict[str, str]:
@@ -76,35 +80,43 @@ class Trace:
 
 @dataclass(frozen=True)
 class Metrics:
-    """Figures of merit of one run, computed after ``warmup_s``.
+    """Figures of merit of one run, computed after ``warmup_s``; every field declares its units."""
 
-    Attributes
-    ----------
-    rms_e_i_mm, peak_e_i_mm : float
-        Interaction error (true displacement vs desired profile under the force on the DEA).
-    settling_times_s : tuple of float
-        Per force step (changes larger than a threshold), time until |e_i| stays within the band;
-        nan if it never settles before the next step.
-    settling_band_mm : float
-    sensing_rms_mm : float
-        RMS of y_hat - y (0 in ideal mode).
-    stroke_mm : float
-        Peak-to-peak true displacement after warm-up.
-    saturation_share : float
-        Fraction of control samples with u clamped.
-    peak_v_kV : float
-        Largest commanded voltage (never above v_max).
-    in_domain : bool
-        Whether y stayed inside the design domain after warm-up.
+    rms_e_i_mm: float = field(metadata=declared(
+        "mm", "RMS interaction error (true displacement against the desired profile under the force on the DEA)",
+        "(11)"))
+    peak_e_i_mm: float = field(metadata=declared("mm", "largest |interaction error|", "(11)"))
+    settling_times_s: tuple[float, ...] = field(metadata=declared(
+        "s", "per force step (changes larger than a threshold), time until |e_i| stays within the band; nan if it "
+        "never settles before the next step", shape="(k,)"))
+    settling_band_mm: float = field(metadata=declared("mm", "widest settling band used"))
+    sensing_rms_mm: float = field(metadata=declared("mm", "RMS of y_hat - y (0 in ideal mode)"))
+    stroke_mm: float = field(metadata=declared("mm", "peak-to-peak true displacement"))
+    saturation_share: float = field(metadata=declared("-", "fraction of samples with u clamped"))
+    peak_v_kV: float = field(metadata=declared(
+        "kV", "largest commanded voltage over the whole run (never above v_max)"))
+    in_domain: bool = field(metadata=declared("-", "y stayed inside the design domain after warm-up"))
+    warmup_s: float = field(metadata=declared("s", "samples before this time are left out of the metrics"))
+
+
+class TraceSink(Protocol):
+    """Where a run puts its stored (already decimated) samples, chunk by chunk.
+
+    The runner calls :meth:`begin` once per run, :meth:`append` once per chunk (``time_s`` (n,)
+    and one (n,) array per name given to ``begin``) and :meth:`end` once when the run stops.
+    An in-memory sink builds a :class:`Trace`; :class:`dea_ic_cli.io.hdf5.H5TraceSink` appends to
+    chunked datasets on disk.
     """
 
-    rms_e_i_mm: float
-    peak_e_i_mm: float
-    settling_times_s: tuple[float, ...]
-    settling_band_mm: float
-    sensing_rms_mm: float
-    stroke_mm: float
-    saturation_share: float
-    peak_v_kV: float
-    in_domain: bool
-    warmup_s: float
+    def begin(self, mode: str, names: tuple[str, ...]) -> None: ...
+
+    def append(self, time_s: np.ndarray, columns: dict[str, np.ndarray]) -> None: ...
+
+    def end(self, status: str, message: str) -> None: ...
+
+
+def emit(trace: Trace, sink: TraceSink) -> None:
+    """Hand an in-memory ``trace`` to ``sink`` as one chunk (begin, append, end)."""
+    sink.begin(trace.mode, tuple(trace.signals))
+    sink.append(trace.time_s, trace.signals)
+    sink.end(trace.status, trace.message)
