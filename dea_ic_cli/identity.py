@@ -30,7 +30,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from enum import Enum
@@ -42,6 +41,7 @@ import numpy as np
 from .declare import declared
 from .errors import ResultFileError, SpecError, StaleResultError
 from .spec import YAML_KEY, LoadedSpec, Spec
+from .workspace import atomic_write_text
 
 MANIFEST_FILE = "manifest.json"
 MANIFEST_FORMAT = "dea-ic/manifest"
@@ -315,13 +315,7 @@ def record_step(results_dir: Path, step: str, key: str, outputs: Iterable[Path])
     steps[step] = {"key": key, "outputs": files}
     text = json.dumps({"format": MANIFEST_FORMAT, "format_version": MANIFEST_VERSION, "steps": steps},
                       indent=1, sort_keys=True) + "\n"
-    p = _manifest_path(results_dir)
-    tmp = p.with_name(f".{p.name}.tmp-{os.getpid()}")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, p)
-    finally:
-        tmp.unlink(missing_ok=True)
+    atomic_write_text(_manifest_path(results_dir), text)
 
 
 def step_is_current(results_dir: Path, step: str, key: str) -> str | None:

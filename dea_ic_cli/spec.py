@@ -193,7 +193,7 @@ class SimulationSpec:
     decimate: int = _f(1, lo=1, doc="store every n-th 20 kHz sample (storage only)")
     storage_dtype: str = _f("float64", choices=("float64", "float32"),
                             doc="precision of the stored signals (time_s stays float64; metrics are computed "
-                                "before storage); float32 halves the traces file")
+                                "before storage); float32 makes traces.h5 about 3x smaller")
 
 
 @dataclass(frozen=True)

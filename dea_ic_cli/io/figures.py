@@ -27,7 +27,7 @@ from ..design.synthesis import Design
 from ..design.verify import Verification
 from ..model.statics import Statics
 from ..sim.trace import Metrics, RunStatus, Trace
-from .hdf5 import atomic_output
+from ..workspace import atomic_output
 
 log = logging.getLogger(__name__)
 

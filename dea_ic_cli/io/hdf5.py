@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import importlib.metadata
 import logging
-import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -34,12 +33,13 @@ from typing import Any
 import h5py
 import numpy as np
 
-from ..declare import declared
+from ..declare import declaration, declared
 from ..design.synthesis import Design
 from ..errors import ResultFileError
 from ..identity import SpecIdentity, content_sha256, file_sha256, resolved_spec_json, sha256_text
 from ..sim.trace import SIGNALS, Metrics, Trace, emit
 from ..spec import LoadedSpec
+from ..workspace import atomic_output
 from . import mapper
 
 log = logging.getLogger(__name__)
@@ -59,7 +59,7 @@ compression), large enough for gzip to work well, small enough to append in boun
 STORAGE_DTYPES = {"float64": np.float64, "float32": np.float32}
 
 __all__ = ["FORMAT_DESIGN", "FORMAT_TRACES", "FORMAT_VERSION", "DesignFile", "H5TraceSink", "Provenance",
-           "SpecRecord", "TracesFile", "TracesWriter", "atomic_output", "file_sha256", "read_design",
+           "SpecRecord", "TracesFile", "TracesWriter", "file_sha256", "read_design",
            "read_metrics", "read_traces", "write_design", "write_traces"]
 
 
@@ -152,26 +152,6 @@ LAYOUT_KEYS = {"runs": "mode", "metrics": "mode"}
 # ---------------------------------------------------------------------------------------------
 # Helpers
 # ---------------------------------------------------------------------------------------------
-@contextmanager
-def atomic_output(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary path next to ``path``; move it onto ``path`` when the block succeeds.
-
-    The parent directory is created.  On any exception the temporary file is removed and the
-    previous ``path`` (if any) is left untouched.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        yield tmp
-        with open(tmp, "rb+") as fh:  # the data is on disk before the rename makes it visible
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def _package_version(name: str) -> str | None:
     try:
         return importlib.metadata.version(name)
@@ -264,9 +244,9 @@ class H5TraceSink:
         g = self._runs.create_group(mode, track_order=True)
         g.attrs["dataclass"] = Trace.__name__
         g.attrs["mode"] = mode
-        self._create(g, "time_s", np.float64, mapper.field_declaration(Trace, "time_s"))
+        self._create(g, "time_s", np.float64, declaration(Trace, "time_s"))
         sig = g.create_group("signals", track_order=True)
-        sig.attrs["description"] = mapper.field_declaration(Trace, "signals")["description"]
+        sig.attrs["description"] = declaration(Trace, "signals")["description"]
         unknown = [n for n in names if n not in SIGNALS]
         if unknown:
             log.warning("signals without a SIGNALS entry are stored without units: %s", ", ".join(unknown))
@@ -348,9 +328,9 @@ class TracesWriter:
             self._h5 = h5py.File(tmp, "w", track_order=True)
             _write_header(self._h5, self._obj, upto="runs")
             runs = self._h5.create_group("runs", track_order=True)
-            runs.attrs["description"] = mapper.field_declaration(TracesFile, "runs")["description"]
+            runs.attrs["description"] = declaration(TracesFile, "runs")["description"]
             met = self._h5.create_group("metrics", track_order=True)
-            met.attrs["description"] = mapper.field_declaration(TracesFile, "metrics")["description"]
+            met.attrs["description"] = declaration(TracesFile, "metrics")["description"]
             self.sink = H5TraceSink(runs, self._dtype)
         except BaseException as exc:
             self._close()

@@ -391,14 +391,6 @@ def read(group: h5py.Group, cls: type, extra: dict[str, Any] | None = None,
     return cls(**kw)
 
 
-def field_declaration(cls: type, name: str) -> dict[str, Any]:
-    """The metadata of stored field ``name`` of ``cls``."""
-    for f, _ in _fields(cls):
-        if f.name == name:
-            return _meta(f)
-    raise KeyError(f"{cls.__name__} stores no field {name!r}")
-
-
 # ---------------------------------------------------------------------------------------------
 # Layout (for docs/hdf5.md)
 # ---------------------------------------------------------------------------------------------
