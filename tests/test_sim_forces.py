@@ -41,7 +41,7 @@ def test_csv_relative_to_base_dir(tmp_path):
 
 @pytest.mark.parametrize("content, match", [
     (None, "no such file"),
-    ("t,f\n0,1\n", "must name the columns"),
+    ("t,f\n0,1\n", "does not name the columns"),
     ("time_s,force_N\n0,abc\n", "line 2"),
     ("time_s,force_N\n0,1\n0,2\n", "strictly increasing"),
     ("", "empty"),

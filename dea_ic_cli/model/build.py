@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 
 from ..errors import SpecError
-from ..spec import PlantSpec, ProfileSpec, ShapingSpec, Spec
+from ..spec import PlantSpec, ProfileSpec, ShapingSpec, Spec, weight_array
 from .plant import IdentifiedPlant, Plant, ReferencePlant
 from .profiles import Profile, msd_from_tau_delta
 from .shaping import ShapingFilter
@@ -46,21 +46,12 @@ def shaping_from_spec(ss: ShapingSpec) -> ShapingFilter:
 
 
 def weight_matrix(spec: Spec, n_m: int) -> np.ndarray:
-    """W of (27) from ``design.W``: identity, a diagonal list or a full matrix; must be > 0."""
-    W = spec.design.W
-    if W == "identity":
-        return np.eye(n_m)
-    arr = np.array(W, dtype=float)
-    if arr.ndim == 1:
-        if arr.size != n_m:
-            raise SpecError(f"design.W: a diagonal of {arr.size} entries given; this profile has n_m = {n_m} "
-                            f"measurable states")
-        arr = np.diag(arr)
-    if arr.shape != (n_m, n_m):
-        raise SpecError(f"design.W: shape {arr.shape} given; allowed: {n_m} x {n_m}")
-    if not np.allclose(arr, arr.T) or np.linalg.eigvalsh(0.5 * (arr + arr.T)).min() <= 0:
-        raise SpecError("design.W: must be symmetric positive definite (W > 0 in Proposition 1)")
-    return arr
+    """W of (27) from ``design.W``: identity, a diagonal list or a full matrix; must be > 0.
+
+    The rules live in :func:`dea_ic_cli.spec.weight_array`, which also checks them when the spec
+    is parsed.
+    """
+    return weight_array(spec.design.W, n_m)
 
 
 def check_plant_on_domain(plant: Plant, y_mm: np.ndarray) -> None:

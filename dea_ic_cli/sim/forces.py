@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SpecError
-from ..spec import ForceSpec
+from ..spec import ForceSpec, read_force_csv
 
 
 def force_reference(force: ForceSpec, t_s: np.ndarray, base_dir: Path | None = None) -> np.ndarray:
@@ -56,42 +56,6 @@ def force_reference(force: ForceSpec, t_s: np.ndarray, base_dir: Path | None = N
         idx = np.searchsorted(pts[:, 0], t, side="right") - 1
         return pts[np.clip(idx, 0, None), 1]
     if force.kind == "csv":
-        tt, ff = _read_csv(force.path, base_dir)
+        tt, ff = read_force_csv(force.path, base_dir)
         return np.interp(t, tt, ff)
     raise SpecError(f"force.kind: {force.kind!r} is not one of sine, am_square, steps, ramp, csv")
-
-
-def _read_csv(path_text: str, base_dir: Path | None) -> tuple[np.ndarray, np.ndarray]:
-    path = Path(path_text)
-    if not path.is_absolute() and base_dir is not None:
-        path = Path(base_dir) / path
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise SpecError(f"force.path: {path_text!r}: no such file ({path})") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SpecError(f"force.path: {path_text!r}: cannot read the file ({exc})") from None
-    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
-    if not lines:
-        raise SpecError(f"force.path: {path_text!r} is empty; expected a header 'time_s,force_N' and rows")
-    header = [h.strip() for h in lines[0].split(",")]
-    if "time_s" not in header or "force_N" not in header:
-        raise SpecError(f"force.path: {path_text!r}: header {lines[0]!r} must name the columns time_s and force_N")
-    it, jf = header.index("time_s"), header.index("force_N")
-    rows = []
-    for n, ln in enumerate(lines[1:], start=2):
-        cells = [c.strip() for c in ln.split(",")]
-        try:
-            t, f = float(cells[it]), float(cells[jf])
-        except (ValueError, IndexError):
-            raise SpecError(f"force.path: {path_text!r} line {n}: {ln!r} is not two numbers time_s, force_N") from None
-        if not (math.isfinite(t) and math.isfinite(f)):
-            raise SpecError(f"force.path: {path_text!r} line {n}: {ln!r} is not finite")
-        rows.append((t, f))
-    if len(rows) < 1:
-        raise SpecError(f"force.path: {path_text!r} has a header but no data rows")
-    arr = np.array(rows)
-    if np.any(np.diff(arr[:, 0]) <= 0):
-        k = int(np.argmax(np.diff(arr[:, 0]) <= 0)) + 3
-        raise SpecError(f"force.path: {path_text!r} line {k}: time_s must be strictly increasing")
-    return arr[:, 0], arr[:, 1]
