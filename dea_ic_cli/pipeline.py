@@ -7,6 +7,7 @@ records what it was made from in the results folder's manifest.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,6 +15,7 @@ from typing import TYPE_CHECKING
 
 from .errors import InfeasibleError, NumericalError, SimulationAborted, UsageError
 from .identity import check_design_for_spec, check_traces_for_design, record_step, report_key, simulation_key, spec_identity
+from .resources import check_run_memory
 from .spec import LoadedSpec, load_spec, parse_spec
 from .workspace import Experiment, experiment_for_spec
 
@@ -107,10 +109,12 @@ def simulate_step(exp: Experiment, out: Path, modes: list[str] | None = None, fo
     design = df.design
     raise_for_design_status(design.status, design.advice, what=f"{exp.name}: stored design is")
     spec = loaded.spec
+    run_modes = list(modes or spec.simulation.modes)
+    check_run_memory(loaded, run_modes)
     plant, profile, shaping = model_from_spec(loaded)
     base_dir = loaded.path.parent if loaded.path else None
-    outcome.warnings += reference_region_warnings(loaded, plant, profile, base_dir, design.y_domain_mm)
-    run_modes = list(modes or spec.simulation.modes)
+    outcome.warnings += force_input_warnings(loaded, base_dir)
+    outcome.warnings += reference_region_warnings(loaded, plant, profile, base_dir, design.y_domain_mm, run_modes)
     with TracesWriter(exp.traces_path, loaded, inputs, design, df.design_sha256,
                       spec.simulation.storage_dtype, stale_chain="; ".join(chain)) as writer:
         for mode in run_modes:
@@ -120,30 +124,130 @@ def simulate_step(exp: Experiment, out: Path, modes: list[str] | None = None, fo
             met = compute_metrics(tr, profile, design.y_domain_mm, spec.simulation.warmup_s, noise)
             writer.add_run(tr, met)
             outcome.metrics[mode] = met
+            outcome.warnings += [f"{mode}: {w}" for w in run_warnings(met.saturation_share, met.settling_times_s)]
             outcome.statuses[mode] = (tr.status, tr.message, tr.wall_s,
                                       float(tr.time_s[-1]) if tr.time_s.size else 0.0)
     record_step(exp.results_dir, "simulate", simulation_key(inputs, df.design_sha256, run_modes), [exp.traces_path])
     return outcome
 
 
-def reference_region_warnings(loaded: LoadedSpec, plant, profile, base_dir, y_domain_mm) -> list[str]:
-    """Warn where the reference force (as the run will apply it) asks for a displacement outside
-    the achievable region between the 0 V and v_max static curves (paper Fig. 3)."""
+REGION_SAMPLE_S = 1e-3
+"""Time step at which the reference force is sampled for the achievable-region check (plus the
+times of every step or CSV row, so that no level is missed)."""
+
+REGION_MAX_SAMPLES = 4_000_000
+"""At most this many samples for that check (a 3600 s run at REGION_SAMPLE_S)."""
+
+SATURATION_WARN_SHARE = 0.05
+"""A run whose u sat at a voltage limit for more than this share of its control samples (after
+warm-up) gets a warning: the clamp at a force step lasts a few ms, well under 1 % of a run; 5 %
+means the limit, not the design, shaped the response."""
+
+
+def _force_samples(loaded: LoadedSpec, base_dir):
+    """(t, f): the reference force as the run applies it, on REGION_SAMPLE_S and at every
+    breakpoint of a steps, ramp or CSV force."""
     import numpy as np
 
-    from .model.statics import profile_region_check
     from .sim.forces import force_reference
+    from .spec import read_force_csv
 
     s = loaded.spec
-    t = np.arange(0.0, s.simulation.duration_s, 1e-3)
-    f = force_reference(s.force, t, base_dir)
-    region = profile_region_check(plant, profile, (float(f.min()), float(f.max())), s.v_max_kV,
-                                  (min(0.05, y_domain_mm[0]), max(6.0, y_domain_mm[1])))
+    dur = s.simulation.duration_s
+    dt = REGION_SAMPLE_S
+    if s.force.kind == "am_square":
+        dt = min(dt, s.force.carrier_period_s / 4)
+    dt = max(dt, dur / REGION_MAX_SAMPLES)
+    t = np.arange(0.0, dur, dt)
+    if s.force.kind in ("steps", "ramp"):
+        t = np.concatenate([t, [float(p[0]) for p in s.force.points]])
+    elif s.force.kind == "csv":
+        t = np.concatenate([t, read_force_csv(s.force.path, base_dir)[0]])
+    t = np.unique(t[(t >= 0.0) & (t <= dur)])
+    return t, force_reference(s.force, t, base_dir)
+
+
+def _span(lo: float, hi: float) -> str:
+    return f"{lo:.4g}" if f"{lo:.4g}" == f"{hi:.4g}" else f"{lo:.4g}-{hi:.4g}"
+
+
+def _applied_offending(region, t, f) -> list[tuple[float, float, float]]:
+    """(lowest, highest applied force, first time) for each offending interval of ``region`` that
+    the applied force ``f`` actually visits; each sample is judged at its nearest checked force."""
+    import numpy as np
+
+    grid = region.f_N
+    step = (grid[-1] - grid[0]) / (grid.size - 1) if grid.size > 1 else 0.0
+    idx = np.clip(np.rint((f - grid[0]) / step), 0, grid.size - 1).astype(int) if step > 0 else np.zeros(f.size, int)
+    bad = ~region.inside[idx]
     out = []
     for a, b in region.offending_ranges():
-        when = t[(f >= a) & (f <= b)]
-        out.append(f"the reference force {a:.4g}-{b:.4g} N (first at t = {when[0]:.3g} s) asks for a "
-                   f"desired displacement outside the achievable region of the actuator")
+        hit = bad & (grid[idx] >= a) & (grid[idx] <= b)
+        if hit.any():
+            out.append((float(f[hit].min()), float(f[hit].max()), float(t[hit][0])))
+    return out
+
+
+def reference_region_warnings(loaded: LoadedSpec, plant, profile, base_dir, y_domain_mm, modes=None) -> list[str]:
+    """Warn where the reference force (as the run will apply it, every force kind) asks for a
+    displacement outside the achievable region between the 0 V and v_max static curves (paper
+    Fig. 3), and, for rig runs, outside the usable region [V_p, v_max - V_p] that the self-sensing
+    probe of amplitude V_p leaves to the actuation voltage."""
+    from .model.statics import profile_region_check
+
+    s = loaded.spec
+    t, f = _force_samples(loaded, base_dir)
+    f_range = (float(f.min()), float(f.max()))
+    scan = (min(0.05, y_domain_mm[0]), max(6.0, y_domain_mm[1]))
+    region = profile_region_check(plant, profile, f_range, s.v_max_kV, scan)
+    out = [f"the reference force {_span(lo, hi)} N (first at t = {when:.3g} s) asks for a desired displacement "
+           f"outside the achievable region of the actuator (between its 0 V and {s.v_max_kV:g} kV static curves)"
+           for lo, hi, when in _applied_offending(region, t, f)]
+    if "rig" in (modes or s.simulation.modes):
+        V_p = min(s.sensing.probe_amplitude_V * 1e-3, 0.5 * s.v_max_kV)
+        usable = profile_region_check(plant, profile, f_range, s.v_max_kV - V_p, scan, v_min_kV=V_p)
+        strip = dataclasses.replace(usable, inside=usable.inside | ~region.inside)  # only what the probe costs
+        out += [f"rig: the reference force {_span(lo, hi)} N (first at t = {when:.3g} s) needs an actuation "
+                f"voltage outside {V_p:g}-{s.v_max_kV - V_p:g} kV, the range the {s.sensing.probe_amplitude_V:g} V "
+                f"self-sensing probe leaves below v_max = {s.v_max_kV:g} kV: u will saturate there"
+                for lo, hi, when in _applied_offending(strip, t, f)]
+    return out
+
+
+def force_input_warnings(loaded: LoadedSpec, base_dir) -> list[str]:
+    """A CSV force that does not cover the run is held at its first / last value: say so."""
+    s = loaded.spec
+    if s.force.kind != "csv":
+        return []
+    from .spec import read_force_csv
+
+    t, f = read_force_csv(s.force.path, base_dir)
+    out = []
+    if t[0] > 0.0:
+        out.append(f"force.path: {s.force.path!r} starts at t = {t[0]:g} s: its first force {f[0]:.4g} N is held "
+                   f"from t = 0")
+    if t[-1] < s.simulation.duration_s:
+        out.append(f"force.path: {s.force.path!r} ends at t = {t[-1]:g} s, before simulation.duration_s = "
+                   f"{s.simulation.duration_s:g} s: its last force {f[-1]:.4g} N is held from there")
+    return out
+
+
+def run_warnings(saturation_share: float, settling_times_s, short: bool = False) -> list[str]:
+    """What a completed run's metrics say the user should know: steps that never settled, and
+    a run that spent more than SATURATION_WARN_SHARE of its time at a voltage limit."""
+    import math
+
+    st = [float(x) for x in settling_times_s]
+    never = sum(1 for x in st if not math.isfinite(x))
+    out = []
+    if never:
+        out.append(f"{never}/{len(st)} steps never settled" if short else
+                   f"{never} of {len(st)} force steps never settled (|e_i| did not stay inside the settling band "
+                   f"before the next step)")
+    if saturation_share > SATURATION_WARN_SHARE:
+        out.append(f"saturated {saturation_share:.0%}" if short else
+                   f"u sat at a voltage limit during {saturation_share:.0%} of the run after warm-up: there the "
+                   f"actuator could not follow the desired profile")
     return out
 
 

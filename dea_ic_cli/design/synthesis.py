@@ -13,6 +13,7 @@ import logging
 import time
 from dataclasses import dataclass, field
 from enum import StrEnum
+from pathlib import Path
 
 import numpy as np
 
@@ -30,7 +31,7 @@ from ..model.plant import Plant
 from ..model.profiles import Profile
 from ..model.shaping import ShapingFilter
 from ..model.statics import Statics, static_analysis
-from ..spec import ForceSpec, LoadedSpec
+from ..spec import ForceSpec, LoadedSpec, read_force_csv
 from .conditions import Normalisation, normalisation_for
 from .lmi import INFEASIBLE, SOLVED, Attempt, solve_lmi
 from .verify import Verification, verify_design
@@ -117,8 +118,9 @@ class Design:
         return tuple(f"kV^2/({u})" if " " in u or "/" in u else f"kV^2/{u}" for u in self.state_units)
 
 
-def nominal_force_range(force: ForceSpec) -> tuple[float, float] | None:
-    """Force range implied by the force input, without reading any file (None for csv)."""
+def nominal_force_range(force: ForceSpec, base_dir=None) -> tuple[float, float] | None:
+    """Force range implied by the force input; for csv the range of the file's forces (its path
+    relative to ``base_dir``), None if there is no file to read."""
     if force.kind == "sine":
         return force.mean_N - force.amplitude_N, force.mean_N + force.amplitude_N
     if force.kind == "am_square":
@@ -126,6 +128,9 @@ def nominal_force_range(force: ForceSpec) -> tuple[float, float] | None:
     if force.kind in ("steps", "ramp"):
         fs = [p[1] for p in force.points]
         return float(min(fs)), float(max(fs))
+    if force.kind == "csv" and force.path and (base_dir is not None or Path(force.path).is_absolute()):
+        _, f = read_force_csv(force.path, base_dir)
+        return float(f.min()), float(f.max())
     return None
 
 
@@ -210,7 +215,7 @@ def design_from_spec(loaded: LoadedSpec) -> Design:
     else:
         scan = (min(0.05, spec.design.y_min_mm), max(6.0, spec.design.y_max_mm))
     f_lo, f_hi = spec.design.f_min_N, spec.design.f_max_N
-    f_range = (f_lo, f_hi) if f_lo is not None and f_hi is not None else nominal_force_range(spec.force)
+    f_range = (f_lo, f_hi) if f_lo is not None and f_hi is not None else nominal_force_range(spec.force, loaded.path.parent if loaded.path else None)
     statics = static_analysis(plant, profile, v_max, scan, f_range)
     region, reach = statics.region, statics.reachable_mm
     if region is not None and not region.ok:

@@ -122,16 +122,17 @@ class RegionCheck:
 
 
 def profile_region_check(plant: Plant, profile: Profile, f_range_N: tuple[float, float], v_max_kV: float,
-                         y_range_mm: tuple[float, float], n: int = 201) -> RegionCheck:
-    """Check the profile against the achievable region over the force range (paper Fig. 3)."""
+                         y_range_mm: tuple[float, float], n: int = 201, v_min_kV: float = 0.0) -> RegionCheck:
+    """Check the profile against the achievable region over the force range (paper Fig. 3):
+    between the static curves at ``v_min_kV`` (0 V unless a probe needs headroom) and v_max."""
     f = np.linspace(f_range_N[0], f_range_N[1], n)
     ys = desired_displacement(profile, f, y_range_mm)
     valid = np.isfinite(ys) & (ys > 0)
     yv = np.where(valid, ys, 1.0)
-    lo, hi = plant.f_eq(yv, 0.0), plant.f_eq(yv, v_max_kV)
+    lo, hi = plant.f_eq(yv, v_min_kV), plant.f_eq(yv, v_max_kV)
     inside = valid & (f >= lo) & (f <= hi)
     beta = plant.beta_N_per_kV2(yv)
-    u = np.where(inside, (f - lo) / beta, np.nan)
+    u = np.where(inside, (f - plant.f_eq(yv, 0.0)) / beta, np.nan)
     return RegionCheck(f, ys, inside, np.sqrt(np.clip(u, 0, None)))
 
 
