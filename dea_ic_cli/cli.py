@@ -13,7 +13,12 @@ code  meaning
 5     simulation diverged or left the design domain (traces up to then are kept)
 6     a results file is missing, unreadable or of an unknown layout
 7     batch: at least one spec failed (the summary names it)
+130   interrupted by SIGINT (Ctrl-C); 143 by SIGTERM, 129 by SIGHUP (128 + the signal number)
 ====  ==========================================================================
+
+SIGINT, SIGTERM and SIGHUP stop every command the same way: the temporary file being written is
+removed, files already renamed into place are complete, batch workers are stopped, and one line
+says so.
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ from pathlib import Path
 import typer
 
 from . import __version__
-from .errors import DeaIcError, NumericalError, UsageError
+from .errors import DeaIcError, Interrupted, NumericalError, UsageError
 from .workspace import DEFAULT_OUT, Experiment, resolve_target, set_current
 
 log = logging.getLogger("dea_ic_cli")
@@ -65,13 +70,48 @@ def _fail(exc: BaseException) -> None:
     raise typer.Exit(1)
 
 
+def _interrupted_line(exc: Interrupted) -> str:
+    return (f"error: interrupted by {exc.signal_name}: stopped; files already written are complete and no "
+            f"partly written file is left")
+
+
 def _run(fn):
     try:
         return fn()
     except typer.Exit:
         raise
+    except Interrupted as exc:
+        typer.echo(_interrupted_line(exc), err=True)
+        raise typer.Exit(exc.exit_code) from None
     except Exception as exc:  # the edge: every failure becomes one line and an exit code
         _fail(exc)
+
+
+HANDLED_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
+
+_received: list[int] = []
+
+
+def _on_signal(signum, frame):
+    """The first signal unwinds the command (removing temporary files); later ones are ignored so
+    that the cleanup completes (SIGKILL still ends the process at once)."""
+    if _received:
+        return
+    _received.append(signum)
+    raise Interrupted(signum)
+
+
+def install_signal_handlers() -> None:
+    """Handle SIGINT, SIGTERM and SIGHUP like Ctrl-C: raise :class:`Interrupted` in the main thread.
+
+    A signal that arrives while a compiled kernel or a solver runs is acted on when that call
+    returns to Python.
+    """
+    import signal
+
+    for name in HANDLED_SIGNALS:
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), _on_signal)
 
 
 @app.callback(invoke_without_command=True)
@@ -95,8 +135,13 @@ def validate(spec: Path = typer.Argument(..., help="Spec file (YAML).")):
     Example: dea-ic validate specs/fig8a.yaml
     """
     def go():
+        from .pipeline import force_input_warnings
+        from .resources import check_run_memory
         from .spec import load_spec
         loaded = load_spec(spec)
+        check_run_memory(loaded)
+        for w in force_input_warnings(loaded, spec.parent):
+            typer.echo(f"warning: {w}", err=True)
         typer.echo(f"{spec}: valid spec '{loaded.spec.name}' (profile {loaded.spec.profile.kind}, "
                    f"plant {loaded.spec.plant.kind}, sha256 {loaded.sha256[:12]})")
     _run(go)
@@ -272,13 +317,14 @@ def batch(specs: Path = typer.Argument(Path("specs"), help="Folder of spec files
     def go():
         import os
 
-        from .batch import run_batch, summary_csv, summary_markdown
+        from .batch import check_unique_names, run_batch, summary_csv, summary_markdown
         from .workspace import atomic_write_text
         if not specs.is_dir():
             raise UsageError(f"{specs}: not a folder of spec files")
         paths = sorted(list(specs.glob("*.yaml")) + list(specs.glob("*.yml")))
         if not paths:
             raise UsageError(f"{specs}: holds no *.yaml spec")
+        check_unique_names(paths)
         n = jobs or os.cpu_count() or 1
 
         def show(r):
@@ -298,7 +344,12 @@ def batch(specs: Path = typer.Argument(Path("specs"), help="Folder of spec files
 
 
 def main() -> None:
-    app()
+    install_signal_handlers()
+    try:
+        app()
+    except Interrupted as exc:  # a signal outside a command's body (while parsing arguments, ...)
+        typer.echo(_interrupted_line(exc), err=True)
+        sys.exit(exc.exit_code)
 
 
 if __name__ == "__main__":

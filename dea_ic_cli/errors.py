@@ -49,3 +49,26 @@ class ResultFileError(DeaIcError):
     """A results file is missing, unreadable or of an unknown layout."""
 
     exit_code = 6
+
+
+class Interrupted(BaseException):
+    """SIGINT, SIGTERM or SIGHUP arrived: stop like Ctrl-C, exit 128 + the signal number.
+
+    A BaseException (like KeyboardInterrupt), so that ``except Exception`` handlers that keep a
+    batch going after one spec's failure do not swallow it, while ``finally`` blocks and the
+    atomic writers' cleanup still run as it unwinds.
+    """
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = int(signum)
+        self.exit_code = 128 + self.signum
+
+    @property
+    def signal_name(self) -> str:
+        import signal
+
+        try:
+            return signal.Signals(self.signum).name
+        except ValueError:
+            return f"signal {self.signum}"

@@ -47,6 +47,22 @@ class Experiment:
         return self.results_dir / FIGURES_DIR
 
 
+def temp_name(path: Path, pid: int | None = None) -> Path:
+    """The temporary name a file is written under before it is renamed into place."""
+    return path.with_name(f".{path.name}.tmp-{os.getpid() if pid is None else pid}")
+
+
+def remove_temp_files(out: Path, pid: int) -> list[Path]:
+    """Remove the temporary files that process ``pid`` left under the results root ``out``
+    (for a worker that had to be killed); returns what was removed."""
+    removed = []
+    for pattern in (f".*.tmp-{pid}", f"*/.*.tmp-{pid}", f"*/{FIGURES_DIR}/.*.tmp-{pid}"):
+        for p in Path(out).glob(pattern):
+            p.unlink(missing_ok=True)
+            removed.append(p)
+    return removed
+
+
 @contextmanager
 def atomic_output(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path next to ``path``; move it onto ``path`` when the block succeeds.
@@ -57,7 +73,7 @@ def atomic_output(path: str | Path) -> Iterator[Path]:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp = temp_name(path)
     try:
         yield tmp
         with open(tmp, "rb+") as fh:
@@ -75,7 +91,11 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 
 def experiment_for_spec(loaded: LoadedSpec, out: Path) -> Experiment:
-    return Experiment(loaded.path.resolve() if loaded.path else None, out / loaded.spec.name)
+    """The experiment of a parsed spec: results in ``out/<name>/``, a plain child of ``out``."""
+    results = out / loaded.spec.name
+    if os.path.dirname(os.path.abspath(results)) != os.path.abspath(out) or not loaded.spec.name:
+        raise UsageError(f"name: {loaded.spec.name!r} would put results outside {out}/; allowed: a plain folder name")
+    return Experiment(loaded.path.resolve() if loaded.path else None, results)
 
 
 def set_current(exp: Experiment, out: Path) -> None:
