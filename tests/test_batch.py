@@ -5,6 +5,7 @@ failed."""
 from __future__ import annotations
 
 import csv
+import io
 
 import pytest
 from conftest import QUICK_RUN, run_cli
@@ -79,3 +80,43 @@ def test_batch_redoes_damaged_outputs_and_edited_specs(tmp_path):
     # editing a value reruns the whole chain
     (specs / "good.yaml").write_text(GOOD.replace("0.2}", "0.19}"))
     assert _batch(tmp_path)["good"]["steps"] == "design+simulate+report"
+
+
+def test_two_specs_with_one_name_exit_2_before_anything_runs(tmp_path):
+    specs = tmp_path / "specs"
+    specs.mkdir()
+    (specs / "a.yaml").write_text(GOOD + "name: shared\n")
+    (specs / "b.yaml").write_text(GOOD + "name: Shared\n")  # one folder on case-insensitive file systems
+    (specs / "c.yaml").write_text(GOOD)
+    res = run_cli(["batch", "specs", "--jobs", "1"], tmp_path)
+    assert res.code == 2
+    assert res.err.strip().splitlines() == [
+        "error: specs/a.yaml and specs/b.yaml both name the experiment 'Shared' and would write the same results "
+        "folder; allowed: one spec per name (set 'name:' in one of them)"]
+    assert not (tmp_path / "results").exists()
+
+
+def test_summary_shows_steps_that_never_settled_and_saturated_runs():
+    """A nan settling time is a step that never settled: the worst settling is 'never', with the count,
+    and the run's warnings are in the row."""
+    import math
+    from types import SimpleNamespace
+
+    from dea_ic_cli.batch import Row, _fill_metrics, summary_csv, summary_markdown
+
+    rig = SimpleNamespace(rms_e_i_mm=0.1, sensing_rms_mm=0.01, peak_v_kV=2.4, saturation_share=0.2,
+                          settling_times_s=(0.12, math.nan, 0.2))
+    ideal = SimpleNamespace(rms_e_i_mm=0.05, saturation_share=0.0, settling_times_s=(0.1, 0.1))
+    row = Row(spec="sat")
+    _fill_metrics(row, {"ideal": ideal, "rig": rig})
+    assert row.settling_rig_s == math.inf and row.unsettled_rig == "1/3"
+    assert row.warnings == "rig: 1/3 steps never settled; rig: saturated 20%"
+    md = summary_markdown([row])
+    assert "| never | 1/3 |" in md and "rig: saturated 20%" in md
+    rows = list(csv.DictReader(io.StringIO(summary_csv([row]))))
+    assert rows[0]["settling_rig_s"] == "inf" and float(rows[0]["settling_rig_s"]) == math.inf
+    # every step settled: the worst one, no warning
+    rig.settling_times_s, rig.saturation_share = (0.12, 0.3), 0.01
+    row = Row(spec="ok")
+    _fill_metrics(row, {"rig": rig})
+    assert (row.settling_rig_s, row.unsettled_rig, row.warnings) == (0.3, "0/2", "")

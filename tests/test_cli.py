@@ -166,3 +166,108 @@ def test_an_edited_force_csv_makes_the_design_stale(tmp_path):
     (tmp_path / "force.csv").write_text("time_s,force_N\n0,0.03\n1,0.055\n")
     res = run_cli(["simulate"], tmp_path)
     assert res.code == 2 and "the force CSV file changed" in res.err
+
+
+# -- issue 11: silent wrong answers, memory, path safety -------------------------------------------
+ABOVE = (FAST_DESIGN + "profile: {kind: linear, k_star_N_per_mm: 0.013, y0_star_mm: 4.0}\n"
+         "simulation: {duration_s: 1.0, warmup_s: 0.2, modes: [ideal]}\n")
+"""A soft spring whose achievable force window (0 V to 2.5 kV) has a hole at 0.034-0.039 N and
+ends at 0.044 N (model.statics.profile_region_check on the reference plant)."""
+
+
+@pytest.mark.parametrize("force, applied", [
+    ("{kind: steps, points: [[0, 0.01], [0.5, 0.05]]}", r"0\.05 N \(first at t = 0\.5 s\)"),
+    ("{kind: am_square, low_N: 0.01, high_N: 0.06, carrier_period_s: 0.4, envelope_period_s: 0.4}",
+     r"0\.06 N \(first at t = 0\.2 s\)"),
+    ("{kind: am_square, low_N: 0.01, high_N: 0.06, carrier_period_s: 0.4, envelope_period_s: 0.8}",
+     r"0\.035 N \(first at t = 0\.2 s\)"),  # a pulse level inside the window's hole
+])
+def test_a_force_beyond_the_achievable_region_warns_and_runs_for_every_kind(tmp_path, force, applied):
+    """Steps and AM levels above the window (and jumping over its hole): a warning naming the applied
+    force and when, the run, its traces; never an internal error."""
+    import re
+
+    spec = write_spec(tmp_path, "above", ABOVE + f"force: {force}\n")
+    res = run_cli(["simulate", str(spec)], tmp_path)
+    assert res.code in (0, 5), res.err
+    assert "internal error" not in res.err
+    assert re.search(r"warning: the reference force " + applied + " asks for a desired displacement outside the "
+                     r"achievable region", res.err), res.err
+    assert (tmp_path / "results" / "above" / "simulation.h5").exists()
+
+
+def test_a_run_that_saturates_and_never_settles_says_so(tmp_path):
+    spec = write_spec(tmp_path, "above", ABOVE + "force: {kind: steps, points: [[0, 0.01], [0.5, 0.05]]}\n")
+    res = run_cli(["simulate", str(spec)], tmp_path)
+    assert res.code == 0, res.err
+    assert "warning: ideal: 1 of 1 force steps never settled" in res.err
+    assert "warning: ideal: u sat at a voltage limit during" in res.err
+
+
+def test_a_force_in_the_probe_strip_below_v_max_warns_for_rig_runs():
+    """k* = 0.2 N/mm: 0.077 N is reachable with 2.5 kV (window up to 0.0779 N) but not within the
+    2.45 kV the 50 V probe leaves in rig mode (window up to 0.0755 N)."""
+    from dea_ic_cli.design.synthesis import model_from_spec
+    from dea_ic_cli.pipeline import reference_region_warnings
+    from dea_ic_cli.spec import parse_spec
+
+    text = "profile: {k_star_N_per_mm: 0.2}\nforce: {kind: steps, points: [[0, 0.01], [2, 0.077]]}\n"
+    for modes, expected in (("[ideal, rig]", 1), ("[ideal]", 0)):
+        loaded = parse_spec(text + f"simulation: {{modes: {modes}}}\n")
+        plant, profile, _ = model_from_spec(loaded)
+        warnings = reference_region_warnings(loaded, plant, profile, None, (0.5, 5.0))
+        assert len(warnings) == expected, warnings
+        if expected:
+            assert warnings[0].startswith("rig: the reference force 0.077 N (first at t = 2 s) needs an actuation "
+                                          "voltage outside 0.05-2.45 kV")
+
+
+def test_csv_force_warns_when_held_and_is_checked_against_the_achievable_region(tmp_path):
+    (tmp_path / "rec.csv").write_text("time_s,force_N\n0.5,0.01\n2,0.06\n")
+    spec = write_spec(tmp_path, "rec", FAST_DESIGN + "force: {kind: csv, path: rec.csv}\n"
+                 "simulation: {duration_s: 5, warmup_s: 0.2}\n")
+    res = run_cli(["validate", str(spec)], tmp_path)
+    assert res.code == 0, res.err
+    assert ("warning: force.path: 'rec.csv' starts at t = 0.5 s: its first force 0.01 N is held from t = 0" in res.err)
+    assert ("warning: force.path: 'rec.csv' ends at t = 2 s, before simulation.duration_s = 5 s: its last force "
+            "0.06 N is held from there" in res.err)
+    res = run_cli(["design", str(spec)], tmp_path)
+    assert "the desired profile leaves the achievable region" in res.err, res.out + res.err
+
+
+def test_csv_errors_name_the_spec_file(tmp_path):
+    (tmp_path / "rec.csv").write_text("time_s,force_N\n0,0.01\n0,0.02\n")
+    spec = write_spec(tmp_path, "rec", "force: {kind: csv, path: rec.csv}\n")
+    for cmd in (["validate", str(spec)], ["design", str(spec)], ["simulate", str(spec)]):
+        res = run_cli(cmd, tmp_path)
+        assert res.code == 2
+        assert res.err.strip().splitlines() == [f"error: {spec}: force.path: 'rec.csv' line 3: time 0 s is not later than "
+                                            f"the previous 0 s; allowed: strictly increasing times"]
+
+
+def test_a_run_too_large_for_the_memory_is_refused_before_it_starts(tmp_path, monkeypatch):
+    import dea_ic_cli.resources as resources
+
+    # 3600 s at 200 kHz: some 360 GB of traces, more than any test machine holds
+    spec = write_spec(tmp_path, "huge", "simulation: {duration_s: 3600, acquisition_rate_hz: 200000}\n")
+    res = run_cli(["validate", str(spec)], tmp_path)
+    assert res.code == 2
+    assert res.err.startswith(f"error: {spec}: simulation.duration_s: 3600 s at 200000 Hz (decimate 1, modes ideal, rig) "
+                          f"needs about 3") and "GB of memory; allowed: at most" in res.err
+    # a short run against a machine that has 1 GB: simulate refuses before running anything
+    monkeypatch.setattr(resources, "available_memory_bytes", lambda: 10**9)
+    spec = write_spec(tmp_path, "long", FAST_DESIGN + "simulation: {duration_s: 120}\n")
+    res = run_cli(["simulate", str(spec)], tmp_path)
+    assert res.code == 2 and "needs about 1.5 GB of memory; allowed: at most 0.5 GB here (50% of the 1.0 GB available)" in res.err
+    assert not (tmp_path / "results" / "long" / "simulation.h5").exists()
+
+
+@pytest.mark.parametrize("file_name, text", [("..yaml", ""), ("...yaml", ""), ("x.yaml", "name: '..'\n"),
+                                             ("y.yaml", "name: '.'\n")])
+def test_a_spec_named_by_dots_writes_nothing_anywhere(tmp_path, file_name, text):
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / file_name).write_text(FAST_DESIGN + text)
+    res = run_cli(["design", file_name, "--out", "results"], work)
+    assert res.code == 2 and "is not a usable results folder name" in res.err
+    assert sorted(p.name for p in tmp_path.rglob("*")) == sorted(["work", file_name])

@@ -242,7 +242,8 @@ def test_malformed_spec_fails_with_one_line_naming_path_value_and_allowed(text, 
 def test_every_malformed_spec_exits_2_with_one_line_through_the_cli(tmp_path):
     """The whole table through ``dea-ic validate``: exit 2 and one 'error: <file>: <path>: ...' line each.
 
-    The count of cleanly handled specs is the figure issue 11 asks for (before this table: 58 of 127).
+    On the code before these checks, 63 of these 117 specs were handled this way; the others were
+    accepted (exit 0), crashed (exit 1), ran for more than 15 s or printed more than one line.
     """
     from typer.testing import CliRunner
 
