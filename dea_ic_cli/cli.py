@@ -135,10 +135,11 @@ def validate(spec: Path = typer.Argument(..., help="Spec file (YAML).")):
     Example: dea-ic validate specs/fig8a.yaml
     """
     def go():
-        from .pipeline import force_input_warnings
+        from .pipeline import check_model, force_input_warnings
         from .resources import check_run_memory
         from .spec import load_spec
         loaded = load_spec(spec)
+        check_model(loaded)
         check_run_memory(loaded)
         for w in force_input_warnings(loaded, spec.parent):
             typer.echo(f"warning: {w}", err=True)

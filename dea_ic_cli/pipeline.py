@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .errors import InfeasibleError, NumericalError, SimulationAborted, UsageError
+from .errors import InfeasibleError, NumericalError, SimulationAborted, SpecError, UsageError
 from .identity import check_design_for_spec, check_traces_for_design, record_step, report_key, simulation_key, spec_identity
 from .resources import check_run_memory
 from .spec import LoadedSpec, load_spec, parse_spec
@@ -28,6 +29,32 @@ log = logging.getLogger(__name__)
 
 
 # ---------------------------------------------------------------------------------------------
+@contextmanager
+def naming_spec(loaded: LoadedSpec):
+    """Let a SpecError raised by the core (a plant or profile the design domain cannot take, a
+    calibration curve the self-sensing cannot invert) name the spec file, like the parser's."""
+    try:
+        yield
+    except SpecError as exc:
+        where = str(loaded.path or loaded.name)
+        if str(exc).startswith(f"{where}: "):
+            raise
+        raise SpecError(f"{where}: {exc}") from None
+
+
+def check_model(loaded: LoadedSpec) -> None:
+    """What the design would refuse before solving, for ``validate``: the plant and the profile
+    on the verification grid of the design domain (model.build)."""
+    from .design.synthesis import grids, model_from_spec
+    from .model.build import check_plant_on_domain, check_profile_on_domain
+
+    with naming_spec(loaded):
+        plant, profile, _ = model_from_spec(loaded)
+        _, y_dense = grids(loaded.spec)
+        check_plant_on_domain(plant, y_dense)
+        check_profile_on_domain(profile, y_dense)
+
+
 def design_step(spec_path: Path, out: Path) -> tuple[LoadedSpec, Design, Experiment]:
     """Design one spec and write its design.h5; returns (loaded, design, experiment).
 
@@ -40,7 +67,8 @@ def design_step(spec_path: Path, out: Path) -> tuple[LoadedSpec, Design, Experim
     loaded = load_spec(spec_path)
     inputs = spec_identity(loaded)
     exp = experiment_for_spec(loaded, out)
-    design = design_from_spec(loaded)
+    with naming_spec(loaded):
+        design = design_from_spec(loaded)
     write_design(exp.design_path, loaded, inputs, design)
     record_step(exp.results_dir, "design", inputs.design_key, [exp.design_path])
     return loaded, design, exp
@@ -113,13 +141,15 @@ def simulate_step(exp: Experiment, out: Path, modes: list[str] | None = None, fo
     check_run_memory(loaded, run_modes)
     plant, profile, shaping = model_from_spec(loaded)
     base_dir = loaded.path.parent if loaded.path else None
-    outcome.warnings += force_input_warnings(loaded, base_dir)
-    outcome.warnings += reference_region_warnings(loaded, plant, profile, base_dir, design.y_domain_mm, run_modes)
+    with naming_spec(loaded):
+        outcome.warnings += force_input_warnings(loaded, base_dir)
+        outcome.warnings += reference_region_warnings(loaded, plant, profile, base_dir, design.y_domain_mm, run_modes)
     with TracesWriter(exp.traces_path, loaded, inputs, design, df.design_sha256,
                       spec.simulation.storage_dtype, stale_chain="; ".join(chain)) as writer:
         for mode in run_modes:
-            tr = simulate(plant, profile, shaping, design.K, spec.v_max_kV, spec.force, spec.simulation,
-                          spec.sensing, spec.rig, mode, design.y_domain_mm, base_dir=base_dir)
+            with naming_spec(loaded):
+                tr = simulate(plant, profile, shaping, design.K, spec.v_max_kV, spec.force, spec.simulation,
+                              spec.sensing, spec.rig, mode, design.y_domain_mm, base_dir=base_dir)
             noise = spec.rig.load_cell_noise_mN * 1e-3 if mode == "rig" else 0.0
             met = compute_metrics(tr, profile, design.y_domain_mm, spec.simulation.warmup_s, noise)
             writer.add_run(tr, met)

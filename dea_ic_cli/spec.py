@@ -25,9 +25,9 @@ from .errors import SpecError
 
 
 MAX_NESTING_DEPTH = 16
-"""Deepest nesting of mappings and lists a spec may use.  The schema needs three levels
-(``plant.reference.m_g``, ``design.W[i][j]``, ``force.points[i][j]``); 16 leaves room for anchors
-and merges while keeping the recursive YAML composer far from Python's recursion limit."""
+"""Deepest nesting of mappings and lists below the document a spec may use.  The schema needs
+four (``design`` > ``W`` > a row > an entry); 16 leaves room for anchors and merges while keeping
+the recursive YAML composer far from Python's recursion limit."""
 
 MAX_EXPANDED_VALUES = 200_000
 """Most values (mapping entries and list items, every alias counted at its full size) one spec
@@ -36,7 +36,8 @@ belong in a CSV force.  Without a bound, nested aliases (a "billion laughs" docu
 hundred bytes) expand to billions of values and exhaust memory."""
 
 MAX_INT_DIGITS = 4000
-"""Longest integer literal read (digits); Python refuses to convert longer ones (4300)."""
+"""Longest integer literal read (characters); Python refuses to convert decimal integers longer
+than 4300 digits, and no spec key takes more than 20."""
 
 EXTENSION_PREFIX = "x-"
 """Top-level keys starting with this are ignored: a place to hold YAML anchors that sections copy
@@ -112,8 +113,8 @@ def _measure(root, paths: dict[int, str]) -> None:
             on_path.discard(nid)
             where = paths[nid] or "<top>"
             if size[nid] > MAX_EXPANDED_VALUES:
-                raise SpecError(f"{where}: expands to more than {MAX_EXPANDED_VALUES} values through YAML aliases "
-                                f"(line {node.start_mark.line + 1}); allowed: at most {MAX_EXPANDED_VALUES} "
+                raise SpecError(f"{where}: expands to more than {MAX_EXPANDED_VALUES} values, YAML aliases counted "
+                                f"in full (line {node.start_mark.line + 1}); allowed: at most {MAX_EXPANDED_VALUES} "
                                 f"(long recordings belong in a CSV force)")
             if depth[nid] > MAX_NESTING_DEPTH + 1:
                 raise SpecError(f"{where}: nested deeper than {MAX_NESTING_DEPTH} levels through YAML aliases "
@@ -161,11 +162,10 @@ def _mapping_without_duplicates(loader, node, deep=False):
 
 
 def _int_within_limits(loader, node):
-    try:
-        return yaml.SafeLoader.construct_yaml_int(loader, node)
-    except ValueError:
+    if len(node.value) > MAX_INT_DIGITS:
         raise SpecError(f"{loader.path_of(node)}: an integer of {len(node.value)} characters (line "
-                        f"{node.start_mark.line + 1}); allowed: at most {MAX_INT_DIGITS} digits") from None
+                        f"{node.start_mark.line + 1}); allowed: at most {MAX_INT_DIGITS} digits")
+    return yaml.SafeLoader.construct_yaml_int(loader, node)
 
 
 _Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _mapping_without_duplicates)
@@ -226,23 +226,28 @@ memory and run time grow in proportion."""
 class ReferencePlantSpec:
     """Physical parameters of the reference actuator (reference-plant.md)."""
 
-    r_in_mm: float = _f(6.25, lo=0, lo_open=True, hi=100, doc="inner radius of the annular membrane (actuators of this kind are mm to cm wide)")
+    r_in_mm: float = _f(6.25, lo=0, lo_open=True, hi=100, doc="inner radius of the annular membrane (actuators of "
+                                                              "this kind are mm to cm wide)")
     r_out_mm: float = _f(11.0, lo=0, lo_open=True, hi=200, doc="outer radius")
-    z0_um: float = _f(40.0, lo=1, hi=5000, doc="membrane thickness (elastomer films are 10-1000 um; below 1 um none is free-standing)")
+    z0_um: float = _f(40.0, lo=1, hi=5000, doc="membrane thickness (elastomer films are 10-1000 um; below 1 um none "
+                                               "is free-standing)")
     lambda_p: float = _f(1.0, lo=1.0, hi=10, doc="pre-stretch (elastomer membranes tear beyond 6-8)")
     C10_MPa: float = _f(0.17, lo=0, lo_open=True, hi=100, doc="Yeoh coefficients C_i0 (elastomers: 0.01-10 MPa)")
     C20_MPa: float = _f(0.0, lo=-100, hi=100)
     C30_MPa: float = _f(0.0, lo=-100, hi=100)
     E_v_MPa: float = _f(0.30, lo=0, hi=100, doc="Maxwell branch modulus (viscoelastic state x3)")
-    tau_v_s: float = _f(0.5, lo=1e-3, hi=1e4, doc="Maxwell branch time constant (below 1 ms x3 is stiffer than the explicit RK4 step at the lowest acquisition rate can follow)")
+    tau_v_s: float = _f(0.5, lo=1e-3, hi=1e4, doc="Maxwell branch time constant (below 1 ms x3 is stiffer than the "
+                                                  "explicit RK4 step at the lowest acquisition rate can follow)")
     c_N_s_per_m: float = _f(0.10, lo=0, hi=100, doc="viscous damping")
     eps_r: float = _f(2.8, lo=1.0, hi=100, doc="relative permittivity (elastomers 2-10, filled composites up to ~100)")
     xi: float = _f(0.70, lo=0, hi=1, lo_open=True, doc="effective electrode coverage")
     C_par_pF: float = _f(0.0, lo=0, hi=1e5, doc="parallel (parasitic) capacitance (cables, amplifier: pF to nF)")
-    k_s_N_per_m: float = _f(45.0, lo=0, hi=1e4, doc="linear bias spring rate (10 N/mm leaves a DEA of mN forces no stroke)")
+    k_s_N_per_m: float = _f(45.0, lo=0, hi=1e4, doc="linear bias spring rate (10 N/mm leaves a DEA of mN forces no "
+                                                    "stroke)")
     y_s0_mm: float = _f(8.0, lo=-1000, hi=1000, doc="linear bias spring free position")
     F_n_N: float = _f(0.77, lo=0, hi=100, doc="negative-rate (bistable) spring force scale")
-    delta_n_mm: float = _f(3.5, lo=0.1, hi=100, doc="bistable spring length scale (its cubic term overflows below 0.1 mm)")
+    delta_n_mm: float = _f(3.5, lo=0.1, hi=100, doc="bistable spring length scale (its cubic term overflows below "
+                                                    "0.1 mm)")
     y_n_mm: float = _f(2.95, lo=-100, hi=100, doc="bistable spring centre (set by Linear Actuator 1)")
     m_g: float = _f(2.05, lo=0.01, hi=1000, doc="moving mass (spacer), paper Sec. IV-B")
     Re0_kohm: float = _f(20.0, lo=0, lo_open=True, hi=1e5, doc="electrode resistance at y = 0 (Re = Re0 lambda^2)")
@@ -293,7 +298,8 @@ class ProfileSpec:
 class ShapingSpec:
     """Error shaping filter (12), Table I; the row follows from the profile kind."""
 
-    omega_k_rad_per_s: float = _f(15.0, lo=1e-3, hi=1e4, doc="bandwidth of the error weight (1e4 rad/s: 1.6 kHz, beyond what a 5 kHz controller realises)")
+    omega_k_rad_per_s: float = _f(15.0, lo=1e-3, hi=1e4, doc="bandwidth of the error weight (1e4 rad/s: 1.6 kHz, "
+                                                             "beyond what a 5 kHz controller realises)")
     M_s: float = _f(2.0, lo=0.01, hi=100, doc="bound on the sensitivity peak (1-3 in practice)")
 
 
@@ -301,14 +307,19 @@ class ShapingSpec:
 class DesignSpec:
     """LMI problem (24), (27): bound, weight, grid and domain."""
 
-    lambda_: float = _f(1.0, lo=1e-3, hi=1e3, doc="L2-gain bound lambda of (24) (YAML key 'lambda'), in normalised units where 1 is the natural scale; outside 1e-3..1e3 the LMI entries span too many orders for the solver")
+    lambda_: float = _f(1.0, lo=1e-3, hi=1e3, doc="L2-gain bound lambda of (24) (YAML key 'lambda'), in normalised "
+                                                  "units where 1 is the natural scale; outside 1e-3..1e3 the LMI "
+                                                  "entries span too many orders for the solver")
     W: typing.Any = _f("identity", doc="'identity', a list (diagonal) or a list of lists (n_m x n_m)")
     y_min_mm: float = _f(0.5, lo=0.01, hi=Y_LIMIT_MM, doc="design domain; y -> 0 is a singular geometry")
     y_max_mm: float = _f(5.0, lo=0, lo_open=True, hi=Y_LIMIT_MM, doc="(a membrane of cm radius moves mm, not metres)")
     grid_points: int = _f(50, lo=2, hi=5000)
     dense_factor: int = _f(10, lo=10, hi=100, doc="verification grid = dense_factor x grid_points")
     lmi_margin: float = _f(1e-6, lo=0, lo_open=True, hi=1e-2, doc="strictness margin, solver units")
-    f_min_N: float | None = _f(None, lo=-FORCE_LIMIT_N, hi=FORCE_LIMIT_N, doc="force range for the achievable-region check: give both or neither (then it follows from the force input, a CSV force included)")
+    f_min_N: float | None = _f(None, lo=-FORCE_LIMIT_N, hi=FORCE_LIMIT_N, doc="force range for the "
+                                                                              "achievable-region check: give both "
+                                                                              "or neither (then it follows from the "
+                                                                              "force input, a CSV force included)")
     f_max_N: float | None = _f(None, lo=-FORCE_LIMIT_N, hi=FORCE_LIMIT_N)
 
 
@@ -328,20 +339,24 @@ class ForceSpec:
     high_N: float = _f(0.025, lo=-FORCE_LIMIT_N, hi=FORCE_LIMIT_N, doc="am_square: largest pulse level")
     carrier_period_s: float = _f(2.0, lo=1e-3, hi=1e5, doc="am_square: period of the square carrier")
     envelope_period_s: float = _f(10.0, lo=1e-3, hi=1e5, doc="am_square: period of the amplitude envelope")
-    points: tuple = _f((), doc="steps/ramp: [[t_s, f_N], ...], held (steps) or interpolated (ramp); forces within +-100 N")
-    path: str = _f("", doc="csv: file with columns time_s, force_N (relative to the spec file), read and checked when the spec is loaded; forces within +-100 N")
+    points: tuple = _f((), doc="steps/ramp: [[t_s, f_N], ...], held (steps) or interpolated (ramp); forces within "
+                               "+-100 N")
+    path: str = _f("", doc="csv: file with columns time_s, force_N (relative to the spec file), read and checked "
+                           "when the spec is loaded; forces within +-100 N")
 
 
 @dataclass(frozen=True)
 class SimulationSpec:
     """Duration, rates, randomness and storage of the emulated experiment."""
 
-    duration_s: float = _f(20.0, lo=1e-3, hi=3600, doc="runs needing more memory than the machine has are refused (docs/cli.md)")
+    duration_s: float = _f(20.0, lo=1e-3, hi=3600, doc="runs needing more memory than the machine has are refused "
+                                                       "(docs/cli.md)")
     seed: int = _f(0, lo=0, hi=2**63 - 1, doc="stored as a 64-bit integer")
     modes: tuple = _f(("ideal", "rig"), doc="any of ideal, rig")
     y_init_mm: float | None = _f(None, lo=0, lo_open=True, hi=Y_LIMIT_MM, doc="default: on the desired profile at f(0)")
     warmup_s: float = _f(1.0, lo=0, hi=3600, doc="metrics ignore the first warmup_s (less than duration_s)")
-    acquisition_rate_hz: float = _f(20000.0, lo=1000, hi=RATE_LIMIT_HZ, doc="(memory and run time grow with it; 20 kHz already resolves the 1 kHz probe)")
+    acquisition_rate_hz: float = _f(20000.0, lo=1000, hi=RATE_LIMIT_HZ, doc="(memory and run time grow with it; 20 "
+                                                                            "kHz already resolves the 1 kHz probe)")
     control_rate_hz: float = _f(5000.0, lo=100, hi=RATE_LIMIT_HZ, doc="at most acquisition_rate_hz")
     force_loop_rate_hz: float = _f(2000.0, lo=100, hi=RATE_LIMIT_HZ, doc="at most acquisition_rate_hz")
     control_delay_samples: int = _f(1, lo=0, hi=8, doc="computation delay of the interaction controller in control "
@@ -364,14 +379,20 @@ class SensingSpec:
     noise_v_V: float = _f(0.2, lo=0, hi=1000, doc="(more noise than the largest probe leaves nothing to sense)")
     noise_i_uA: float = _f(0.2, lo=0, hi=1000)
     forgetting: float = _f(0.995, lo=0.5, hi=1.0)
-    bandpass_low_hz: float = _f(500.0, lo=1, hi=RATE_LIMIT_HZ / 2, doc="(a lower edge below 1 Hz makes the filter singular at 20 kHz)")
+    bandpass_low_hz: float = _f(500.0, lo=1, hi=RATE_LIMIT_HZ / 2, doc="(a lower edge below 1 Hz makes the filter "
+                                                                       "singular at 20 kHz)")
     bandpass_high_hz: float = _f(2000.0, lo=1, hi=RATE_LIMIT_HZ / 2, doc="below the Nyquist rate")
     velocity_estimator: str = _f("observer", choices=("observer", "derivative"),
                                  doc="observer: model-based (3) driven by u and the measured force, corrected by y_raw; "
                                      "derivative: low-pass y and filtered derivative")
-    observer_hz: float = _f(50.0, lo=0, lo_open=True, hi=1000, doc="observer: bandwidth of the correction by y_raw (above 1 kHz it follows the probe ripple)")
-    y_filter_hz: float = _f(200.0, lo=0, lo_open=True, hi=RATE_LIMIT_HZ / 2, doc="derivative: low-pass on y_raw before the controller (below the Nyquist rate)")
-    velocity_filter_hz: float = _f(100.0, lo=0, lo_open=True, hi=RATE_LIMIT_HZ / 2, doc="derivative: bandwidth of the filtered derivative (below the Nyquist rate)")
+    observer_hz: float = _f(50.0, lo=0, lo_open=True, hi=1000, doc="observer: bandwidth of the correction by y_raw "
+                                                                   "(above 1 kHz it follows the probe ripple)")
+    y_filter_hz: float = _f(200.0, lo=0, lo_open=True, hi=RATE_LIMIT_HZ / 2, doc="derivative: low-pass on y_raw "
+                                                                                 "before the controller (below the "
+                                                                                 "Nyquist rate)")
+    velocity_filter_hz: float = _f(100.0, lo=0, lo_open=True, hi=RATE_LIMIT_HZ / 2, doc="derivative: bandwidth of "
+                                                                                        "the filtered derivative "
+                                                                                        "(below the Nyquist rate)")
 
 
 @dataclass(frozen=True)
@@ -628,7 +649,8 @@ def _cross_checks(spec: Spec) -> Spec:
                 raise SpecError(f"plant.identified.{k}: missing; an identified plant needs the polynomial "
                                 f"coefficients (ascending powers of y in mm) of a21, a22, a23, a31, a33, b21, Ce_nF, Re_kohm")
             if len(coef) > MAX_POLY_COEFFICIENTS:
-                raise SpecError(f"plant.identified.{k}: {len(coef)} coefficients; allowed: at most {MAX_POLY_COEFFICIENTS}")
+                raise SpecError(f"plant.identified.{k}: {len(coef)} coefficients; allowed: at most "
+                                f"{MAX_POLY_COEFFICIENTS}")
             for i, c in enumerate(coef):
                 _check_range(f"plant.identified.{k}[{i}]", _number(f"plant.identified.{k}[{i}]", c, False, COEF_RULE),
                              COEF_RULE)
@@ -641,17 +663,18 @@ def _cross_checks(spec: Spec) -> Spec:
         raise SpecError(f"design.{missing}: missing while design.{given} is given; allowed: both (the force range "
                         f"of the achievable-region check) or neither (the range of the force input)")
     if d.f_min_N is not None and d.f_max_N < d.f_min_N:
-        raise SpecError(f"design.f_max_N: {d.f_max_N} is below design.f_min_N ({d.f_min_N}); allowed: f_max_N >= f_min_N")
+        raise SpecError(f"design.f_max_N: {d.f_max_N} is below design.f_min_N ({d.f_min_N}); "
+                        f"allowed: f_max_N >= f_min_N")
     bad = [m for m in s.modes if m not in ("ideal", "rig")]
     if bad or len(s.modes) == 0:
         raise SpecError(f"simulation.modes: {list(s.modes)} must be a non-empty list of ideal, rig")
     for key in ("control_rate_hz", "force_loop_rate_hz"):
         if getattr(s, key) > s.acquisition_rate_hz:
-            raise SpecError(f"simulation.{key}: {getattr(s, key)} exceeds acquisition_rate_hz ({s.acquisition_rate_hz}); "
-                            f"allowed: at most acquisition_rate_hz")
+            raise SpecError(f"simulation.{key}: {getattr(s, key)} exceeds acquisition_rate_hz "
+                            f"({s.acquisition_rate_hz}); allowed: at most acquisition_rate_hz")
     if s.warmup_s >= s.duration_s:
-        raise SpecError(f"simulation.warmup_s: {s.warmup_s} leaves no samples for the metrics of a {s.duration_s} s run; "
-                        f"allowed: less than simulation.duration_s")
+        raise SpecError(f"simulation.warmup_s: {s.warmup_s} leaves no samples for the metrics of a {s.duration_s} s "
+                        f"run; allowed: less than simulation.duration_s")
     ratios = (s.acquisition_rate_hz / s.control_rate_hz, s.acquisition_rate_hz / s.force_loop_rate_hz)
     for key, r in zip(("control_rate_hz", "force_loop_rate_hz"), ratios):
         if abs(r - round(r)) > 1e-9:
@@ -666,7 +689,8 @@ def _cross_checks(spec: Spec) -> Spec:
     for key in ("observer_hz", "y_filter_hz", "velocity_filter_hz"):
         if getattr(sn, key) >= s.acquisition_rate_hz / 2:
             raise SpecError(f"sensing.{key}: {getattr(sn, key)} is not below the Nyquist rate "
-                            f"{s.acquisition_rate_hz / 2} of simulation.acquisition_rate_hz; allowed: < {s.acquisition_rate_hz / 2}")
+                            f"{s.acquisition_rate_hz / 2} of simulation.acquisition_rate_hz; "
+                            f"allowed: < {s.acquisition_rate_hz / 2}")
     if sn.probe_amplitude_V * 1e-3 > 0.5 * spec.v_max_kV:
         raise SpecError(f"sensing.probe_amplitude_V: {sn.probe_amplitude_V} V leaves the actuation less than half of "
                         f"v_max_kV ({spec.v_max_kV} kV); allowed: at most {500 * spec.v_max_kV:g} V")
@@ -682,7 +706,8 @@ def _cross_checks(spec: Spec) -> Spec:
             if not (isinstance(pt, tuple) and len(pt) == 2):
                 raise SpecError(f"force.points[{i}]: {_fmt(list(pt) if isinstance(pt, tuple) else pt)} is not a pair [t_s, f_N]")
             t = _number(f"force.points[{i}][0]", pt[0], integer=False)
-            _check_range(f"force.points[{i}][1]", _number(f"force.points[{i}][1]", pt[1], False, FORCE_RULE), FORCE_RULE)
+            where = f"force.points[{i}][1]"
+            _check_range(where, _number(where, pt[1], False, FORCE_RULE), FORCE_RULE)
             if t <= last:
                 raise SpecError(f"force.points[{i}][0]: {t} must be later than the previous time {last}")
             last = t

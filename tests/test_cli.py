@@ -271,3 +271,18 @@ def test_a_spec_named_by_dots_writes_nothing_anywhere(tmp_path, file_name, text)
     res = run_cli(["design", file_name, "--out", "results"], work)
     assert res.code == 2 and "is not a usable results folder name" in res.err
     assert sorted(p.name for p in tmp_path.rglob("*")) == sorted(["work", file_name])
+
+
+@pytest.mark.parametrize("text, message", [
+    ("profile: {kind: softening, k_star_N_per_mm: 0.1, alpha_per_mm: 0.9}\n",
+     "profile.alpha_per_mm: 0.9 makes the desired force k*(y) (y0* - y) turn back at y = 1.79 mm"),
+    ("plant: {kind: identified, identified: {m_g: 2.0, a21: [-5000], a22: [-50], a23: [1.0e5], a31: [0.04], "
+     "a33: [-2], b21: [-1], Ce_nF: [0.11], Re_kohm: [20]}}\n",
+     "plant: b21(y) must be positive on the design domain"),
+])
+def test_validate_refuses_what_design_would_refuse_naming_the_spec(tmp_path, text, message):
+    spec = write(tmp_path, "model", text)
+    for cmd in ("validate", "design"):
+        code, _, err = run([cmd, str(spec)], tmp_path)
+        assert code == 2
+        assert err.strip().splitlines()[-1].startswith(f"error: {spec}: {message}")

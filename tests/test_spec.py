@@ -101,9 +101,9 @@ MALFORMED = [
     ("3000-deep mappings", "a: " + "{a: " * 3000 + "1" + "}" * 3000 + "\n", r"^a(\.a)+: nested deeper than 16 levels"),
     ("alias chain too deep", "".join(f"x-{i}: &a{i} [{'*a' + str(i - 1) if i else 0}]\n" for i in range(40)),
      r"^x-\d+: nested deeper than 16 levels through YAML aliases"),
-    ("alias bomb in W", _alias_bomb("W"), r"^design\.W\[\d\]: expands to more than 200000 values through YAML aliases"),
+    ("alias bomb in W", _alias_bomb("W"), r"^design\.W\[\d\]: expands to more than 200000 values, YAML aliases counted in full"),
     ("alias bomb in points", _alias_bomb("points"), r"^force\.points\[\d\]: expands to more than 200000 values"),
-    ("merge bomb", _merge_bomb(), r"^x-l\d\.<<: expands to more than 200000 values through YAML aliases"),
+    ("merge bomb", _merge_bomb(), r"^x-l\d\.<<: expands to more than 200000 values, YAML aliases counted in full"),
     ("self-referencing alias", "x-a: &a [1, *a]\n", r"^x-a: a YAML alias refers to the value that contains it"),
     ("merge of a number", "design: {<<: 3}\n", r"^<yaml>: not valid YAML .*expected a mapping or list of mappings for merging"),
     ("duplicate section", "design: {grid_points: 12}\ndesign: {y_min_mm: 1}",
@@ -281,7 +281,7 @@ def test_alias_bombs_fail_fast_as_a_user_runs_them(tmp_path):
         wall = time.perf_counter() - t0
         assert res.returncode == 2, res.stderr
         assert res.stderr.strip().splitlines() == [res.stderr.strip()]
-        assert "expands to more than 200000 values" in res.stderr
+        assert "expands to more than 200000 values, YAML aliases counted in full" in res.stderr
         assert wall < 20
 
 
