@@ -157,6 +157,7 @@ def simulate_step(exp: Experiment, out: Path, modes: list[str] | None = None, fo
             outcome.warnings += [f"{mode}: {w}" for w in run_warnings(met.saturation_share, met.settling_times_s)]
             outcome.statuses[mode] = (tr.status, tr.message, tr.wall_s,
                                       float(tr.time_s[-1]) if tr.time_s.size else 0.0)
+            del tr  # stored: free its samples before the next mode runs (resources.run_memory_bytes)
     record_step(exp.results_dir, "simulate", simulation_key(inputs, df.design_sha256, run_modes), [exp.traces_path])
     return outcome
 

@@ -1,8 +1,9 @@
 """Memory a simulation run needs, and what the machine can give it.
 
-Until the runner streams its traces to disk, a run holds every stored sample of every mode in
-memory at once.  :func:`check_run_memory` estimates that before the run starts and refuses a run
-that would not fit, instead of letting the machine swap or the kernel's OOM killer end it.
+Until the runner streams its samples to disk as it computes them, a run holds every stored
+sample of the mode being run in memory.  :func:`check_run_memory` estimates that before the run
+starts and refuses a run that would not fit, instead of letting the machine swap or the kernel's
+out-of-memory killer end it.
 """
 
 from __future__ import annotations
@@ -21,32 +22,36 @@ within the cgroup's limit if one is set): the rest stays for the system, other u
 batch, the other workers."""
 
 BASE_BYTES = 300 * 2**20
-"""Interpreter, numpy, scipy and numba with the compiled kernel: 250 MB measured for a 1 s run."""
+"""Interpreter, numpy, scipy, h5py and numba with the compiled kernel: 260 MB measured for a 1 s run."""
 
 METRIC_TEMPORARIES = 6
 """Arrays of one record length that :func:`~dea_ic_cli.sim.runner.compute_metrics` allocates
 (squares, masks, the running sum and its indices)."""
 
+OVERHEAD_FACTOR = 1.3
+"""Resident memory over the arrays counted: HDF5 chunk buffers, compression and allocator slack.
+Measured (``/usr/bin/time -f %M``, 60 s at 20 kHz): 7.4 MB per simulated second above the base
+against 5.9 MB counted, a factor of 1.25."""
+
 
 def run_memory_bytes(sim: SimulationSpec, modes) -> int:
-    """Estimated peak memory of ``simulate`` for these modes, bytes.
+    """Estimated peak resident memory of ``simulate`` for these modes, bytes.
 
     Notes
     -----
-    With n = duration x acquisition rate samples and r = n / decimate stored ones, each mode keeps
-    its record, (signals + time) x r values, until all modes are written; the mode being run adds
-    its inputs at full rate (time, reference force and, in rig mode, voltage and current noise:
-    2 or 4 x n values) and the metric temporaries.  Measured on this code (``/usr/bin/time -v``,
-    both modes at 20 kHz): 9.2 MB per simulated second above the base; the estimate gives 9.9.
+    With n = duration x acquisition rate samples and r = n / decimate stored ones, the mode being
+    run holds its record, (signals + time) x r values, its inputs at full rate (time, reference
+    force and, in rig mode, voltage and current noise: 2 or 4 x n values) and the metric
+    temporaries; each mode is written to traces.h5 and freed before the next one runs, so the
+    peak is that of the largest mode, times OVERHEAD_FACTOR, plus the base.
     """
     from .sim.trace import SIGNALS
 
     n = int(round(sim.duration_s * sim.acquisition_rate_hz)) + 1
     r = n // int(sim.decimate) + 2
-    modes = list(modes)
-    record = len(modes) * (len(SIGNALS) + 1) * r
-    inputs = (4 if "rig" in modes else 2) * n
-    return BASE_BYTES + BYTES_PER_VALUE * (record + inputs + METRIC_TEMPORARIES * r)
+    inputs = 4 if "rig" in list(modes) else 2
+    values = (len(SIGNALS) + 1 + METRIC_TEMPORARIES) * r + inputs * n
+    return BASE_BYTES + int(OVERHEAD_FACTOR * BYTES_PER_VALUE * values)
 
 
 def _read_int(path: Path) -> int | None:
@@ -92,5 +97,5 @@ def check_run_memory(loaded: LoadedSpec, modes=None) -> None:
     raise SpecError(f"{loaded.path or loaded.name}: simulation.duration_s: {sim.duration_s:g} s at "
                     f"{sim.acquisition_rate_hz:g} Hz (decimate {sim.decimate}, modes {', '.join(modes)}) needs about "
                     f"{need / gb:.1f} GB of memory; allowed: at most {MEMORY_SHARE * avail / gb:.1f} GB here "
-                    f"({MEMORY_SHARE:.0%} of the {avail / gb:.1f} GB available): shorten the run, raise "
-                    f"simulation.decimate or run one mode at a time (--mode)")
+                    f"({MEMORY_SHARE:.0%} of the {avail / gb:.1f} GB available): shorten the run or raise "
+                    f"simulation.decimate")

@@ -193,7 +193,7 @@ def test_a_force_beyond_the_achievable_region_warns_and_runs_for_every_kind(tmp_
     assert "internal error" not in res.err
     assert re.search(r"warning: the reference force " + applied + " asks for a desired displacement outside the "
                      r"achievable region", res.err), res.err
-    assert (tmp_path / "results" / "above" / "simulation.h5").exists()
+    assert (tmp_path / "results" / "above" / "traces.h5").exists()
 
 
 def test_a_run_that_saturates_and_never_settles_says_so(tmp_path):
@@ -246,20 +246,24 @@ def test_csv_errors_name_the_spec_file(tmp_path):
 
 
 def test_a_run_too_large_for_the_memory_is_refused_before_it_starts(tmp_path, monkeypatch):
+    import re
+
     import dea_ic_cli.resources as resources
 
-    # 3600 s at 200 kHz: some 360 GB of traces, more than any test machine holds
+    # 3600 s at 200 kHz: some 270 GB of samples, more than any test machine holds
     spec = write_spec(tmp_path, "huge", "simulation: {duration_s: 3600, acquisition_rate_hz: 200000}\n")
     res = run_cli(["validate", str(spec)], tmp_path)
     assert res.code == 2
     assert res.err.startswith(f"error: {spec}: simulation.duration_s: 3600 s at 200000 Hz (decimate 1, modes ideal, rig) "
-                          f"needs about 3") and "GB of memory; allowed: at most" in res.err
+                          f"needs about 269.9 GB of memory; allowed: at most")
     # a short run against a machine that has 1 GB: simulate refuses before running anything
     monkeypatch.setattr(resources, "available_memory_bytes", lambda: 10**9)
     spec = write_spec(tmp_path, "long", FAST_DESIGN + "simulation: {duration_s: 120}\n")
     res = run_cli(["simulate", str(spec)], tmp_path)
-    assert res.code == 2 and "needs about 1.5 GB of memory; allowed: at most 0.5 GB here (50% of the 1.0 GB available)" in res.err
-    assert not (tmp_path / "results" / "long" / "simulation.h5").exists()
+    assert res.code == 2
+    assert re.search(r"needs about 1\.\d GB of memory; allowed: at most 0\.5 GB here \(50% of the 1\.0 GB available\)",
+                     res.err), res.err
+    assert not (tmp_path / "results" / "long" / "traces.h5").exists()
 
 
 @pytest.mark.parametrize("file_name, text", [("..yaml", ""), ("...yaml", ""), ("x.yaml", "name: '..'\n"),
@@ -281,8 +285,8 @@ def test_a_spec_named_by_dots_writes_nothing_anywhere(tmp_path, file_name, text)
      "plant: b21(y) must be positive on the design domain"),
 ])
 def test_validate_refuses_what_design_would_refuse_naming_the_spec(tmp_path, text, message):
-    spec = write(tmp_path, "model", text)
+    spec = write_spec(tmp_path, "model", text)
     for cmd in ("validate", "design"):
-        code, _, err = run([cmd, str(spec)], tmp_path)
-        assert code == 2
-        assert err.strip().splitlines()[-1].startswith(f"error: {spec}: {message}")
+        res = run_cli([cmd, str(spec)], tmp_path)
+        assert res.code == 2
+        assert res.err.strip().splitlines()[-1].startswith(f"error: {spec}: {message}")

@@ -54,7 +54,8 @@ def test_the_force_csv_content_is_part_of_the_identity(tmp_path):
     assert a.design_key != b.design_key
     assert [c.kind for c in spec_changes(b, a)] == ["force_csv"]
     csv.unlink()
-    with pytest.raises(SpecError, match=r"^force\.path: 'f\.csv': .*no such file"):
+    # a missing CSV is refused when the spec is loaded, naming the spec file
+    with pytest.raises(SpecError, match=rf"^{spec}: force\.path: 'f\.csv': .*no such file"):
         spec_identity(load_spec(spec), code_version="c")
 
 
