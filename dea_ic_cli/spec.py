@@ -23,7 +23,6 @@ import yaml
 
 from .errors import SpecError
 
-
 MAX_NESTING_DEPTH = 16
 """Deepest nesting of mappings and lists below the document a spec may use.  The schema needs
 four (``design`` > ``W`` > a row > an entry); 16 leaves room for anchors and merges while keeping
@@ -406,8 +405,9 @@ class RigSpec:
     motor_force_limit_N: float = _f(2.0, lo=0, lo_open=True, hi=FORCE_LIMIT_N)
     load_cell_stiffness_N_per_mm: float = _f(20.0, lo=0, lo_open=True, hi=1e4)
     load_cell_noise_mN: float = _f(0.3, lo=0, hi=1000)
-    force_kp: float = _f(5.0, lo=0, hi=1e4, doc="PID on load-cell force: motor N per N of error (plus the reference as feedforward); "
-                                        "10 and ki 4000/s give a ~50 Hz closed force loop (benchmarks/bench_sim.py)")
+    force_kp: float = _f(5.0, lo=0, hi=1e4, doc="PID on load-cell force: motor N per N of error (plus the reference "
+                                                "as feedforward); 10 and ki 4000/s give a ~50 Hz closed force loop "
+                                                "(benchmarks/bench_sim.py)")
     force_ki_per_s: float = _f(50.0, lo=0, hi=1e7)
     force_kd_s: float = _f(0.0, lo=0, hi=10)
     force_integral_band_N: float | None = _f(0.002, lo=0, lo_open=True, hi=FORCE_LIMIT_N,

@@ -215,7 +215,8 @@ def design_from_spec(loaded: LoadedSpec) -> Design:
     else:
         scan = (min(0.05, spec.design.y_min_mm), max(6.0, spec.design.y_max_mm))
     f_lo, f_hi = spec.design.f_min_N, spec.design.f_max_N
-    f_range = (f_lo, f_hi) if f_lo is not None and f_hi is not None else nominal_force_range(spec.force, loaded.path.parent if loaded.path else None)
+    base_dir = loaded.path.parent if loaded.path else None
+    f_range = (f_lo, f_hi) if f_lo is not None and f_hi is not None else nominal_force_range(spec.force, base_dir)
     statics = static_analysis(plant, profile, v_max, scan, f_range)
     region, reach = statics.region, statics.reachable_mm
     if region is not None and not region.ok:
