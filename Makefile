@@ -35,9 +35,10 @@ lint: $(STAMP)  ## ruff on the package and tests, mypy on the core (model, desig
 	$(BIN)/ruff check dea_ic_cli tests docs benchmarks
 	$(BIN)/mypy
 
-bench: $(STAMP)  ## design and simulation benchmarks -> benchmarks/out/
+bench: $(STAMP)  ## design, simulation and verification benchmarks -> benchmarks/out/
 	$(BIN)/python benchmarks/bench_design.py
 	$(BIN)/python benchmarks/bench_sim.py
+	$(BIN)/python benchmarks/bench_verify.py
 
 all: $(STAMP)  ## design -> simulate -> report every spec in specs/ (skips up-to-date results)
 	$(BIN)/dea-ic batch specs --out $(OUT) --jobs $(JOBS)

@@ -152,17 +152,61 @@ def _design_summary(d, exp: Experiment) -> dict:
     v = d.verification
     return {
         "spec": exp.name, "status": str(d.status), "K": None if d.K is None else [float(k) for k in d.K],
+        "K_candidate": None if d.K_candidate is None else [float(k) for k in d.K_candidate],
         "state_names": list(d.state_names), "state_units": list(d.state_units),
         "gamma": d.gamma, "norm_KW": d.norm_KW, "lambda": d.lam,
         "worst_lmi_margin": None if v is None else v.worst_lmi_margin,
         "hinf_max": None if v is None else float(v.hinf_dense.max()),
         "spectral_abscissa_max": None if v is None else float(v.spectral_abscissa_dense.max()),
         "checks": [] if v is None else [dataclasses.asdict(c) for c in v.checks],
+        "uncertainty": None if v is None or v.uncertain_samples is None else _uncertainty_summary(v),
+        "worst_plant": d.worst_plant_label or None,
         "warnings": list(d.warnings), "advice": d.advice, "timings_s": d.timings_s,
         "solver_attempts": [dict(solver=a.solver, settings=a.settings, status=a.status, seconds=a.solve_s)
                             for a in d.attempts],
         "design_file": str(exp.design_path),
     }
+
+
+def _uncertainty_summary(v) -> dict:
+    """Worst case per uncertain metric: value, where (y and sample), and the driving parameters."""
+    import numpy as np
+
+    from .design.verify import UNCERTAIN_METRICS
+
+    out = {"note": "verified on samples of the parameter box, not proven for the box",
+           "parameters": list(v.uncertain_parameter_names), "samples": v.uncertain_samples.tolist(),
+           "sample_kinds": list(v.uncertain_sample_kinds), "worst_sample": v.worst_sample, "metrics": {}}
+    for i, name in enumerate(UNCERTAIN_METRICS):
+        col = v.uncertain_worst_by_sample[:, i]
+        j = int(np.argmax(col))
+        out["metrics"][name] = dict(worst=float(col[j]), sample=j, y_mm=float(v.uncertain_worst_y_by_sample[j, i]),
+                                    rank_correlation=dict(zip(v.uncertain_parameter_names,
+                                                              (float(c) for c in v.uncertain_drivers[i]))))
+    out["calibration_bias_mm_max"] = float(np.max(v.uncertain_calibration_bias_mm))
+    return out
+
+
+def _uncertainty_lines(v) -> list[str]:
+    """Human-readable worst cases of the uncertainty checks."""
+    import numpy as np
+
+    from .design.verify import UNCERTAIN_METRICS
+
+    names = v.uncertain_parameter_names
+    lines = [f"uncertainty: {v.uncertain_samples.shape[0]} plant samples of {', '.join(names)} "
+             f"(verified on these samples, not proven for the box)"]
+    for i, name in enumerate(UNCERTAIN_METRICS):
+        col = v.uncertain_worst_by_sample[:, i]
+        j = int(np.argmax(col))
+        pars = ", ".join(f"{n} = {x:.4g}" for n, x in zip(names, v.uncertain_samples[j]))
+        drivers = sorted(zip(names, v.uncertain_drivers[i]), key=lambda t: -abs(t[1]) if np.isfinite(t[1]) else 0)
+        drv = ", ".join(f"{n} ({c:+.2f})" for n, c in drivers if np.isfinite(c))
+        lines.append(f"  worst {name}: {col[j]:.4g} at y = {v.uncertain_worst_y_by_sample[j, i]:.3f} mm, sample {j} "
+                     f"({pars}); rank correlation: {drv or 'n/a'}")
+    lines.append(f"  calibration bias (nominal Ce(y) on a sampled plant): up to "
+                 f"{np.max(v.uncertain_calibration_bias_mm) * 1e3:.0f} um")
+    return lines
 
 
 @app.command()
@@ -191,14 +235,19 @@ def _print_design(d, exp: Experiment) -> None:
     echo(f"experiment: {exp.name} (now current)  ->  {exp.design_path}")
     for w in d.warnings:
         echo(f"warning: {w}", err=True)
-    if d.K is not None:
+    gain = d.K if d.K is not None else d.K_candidate
+    if gain is not None:
         terms = ", ".join(f"{k:.4g} kV^2/({u})" if u != "mm" else f"{k:.4g} kV^2/mm"
-                          for k, u in zip(d.K, d.state_units))
-        echo(f"K = [{terms}]  on x_m = [{', '.join(d.state_names)}]")
+                          for k, u in zip(gain, d.state_units))
+        label = "K" if d.K is not None else "candidate gain (FAILED verification, not a result)"
+        echo(f"{label} = [{terms}]  on x_m = [{', '.join(d.state_names)}]")
         echo(f"gamma = {d.gamma:.4g} (bound), ||K~ W|| = {d.norm_KW:.4g}, lambda = {d.lam:g}")
     if d.verification is not None:
         for c in d.verification.checks:
             echo(f"  {c.describe()}")
+        if d.verification.uncertain_samples is not None:
+            for line in _uncertainty_lines(d.verification):
+                echo(line)
     t = d.timings_s
     echo(f"build {t['build']:.2f} s, solve {t['solve']:.2f} s, verify {t['verify']:.2f} s")
     status = {"designed": "DESIGNED and verified", "infeasible": "INFEASIBLE",
@@ -221,14 +270,22 @@ def verify(design_file: Path = typer.Argument(..., help="A design.h5 written by 
 
         df = read_design(design_file)
         d = df.design
-        if d.K is None or d.P1 is None:
+        cert = d.certificate()
+        if cert is None:
             raise NumericalError(f"{design_file}: holds no certificate (status {d.status})")
         loaded = parse_spec(df.spec.text)
-        ver = reverify(loaded, d.normalisation, d.P1, d.P2, d.Y, d.K, d.gamma, d.lam, d.W)
+        ver = reverify(loaded, cert)
         for c in ver.checks:
             typer.echo(f"  {c.describe()}")
+        if ver.uncertain_samples is not None:
+            for line in _uncertainty_lines(ver):
+                typer.echo(line)
+        typer.echo(f"verify {ver.timings_s.get('total', float('nan')):.2f} s")
         if not ver.passed:
-            raise NumericalError(f"{design_file}: the stored certificate does not verify")
+            failed = ", ".join(c.name for c in ver.failures())
+            raise NumericalError(f"{design_file}: the stored certificate does not verify (failed: {failed})")
+        if d.K is None:
+            raise NumericalError(f"{design_file}: status {d.status}: the file holds no designed K")
         typer.echo(f"{design_file}: certificate verified ({len(ver.checks)} checks passed)")
     _run(go)
 

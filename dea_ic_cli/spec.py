@@ -194,9 +194,10 @@ def _load_yaml(text: str):
         loader.dispose()
 
 
-def _f(default, lo=None, hi=None, lo_open=False, hi_open=False, choices=None, doc=""):
-    """A spec field with its validation rule."""
-    meta = dict(lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open, choices=choices, doc=doc)
+def _f(default, lo=None, hi=None, lo_open=False, hi_open=False, choices=None, doc="", mapping=False):
+    """A spec field with its validation rule (``mapping``: a YAML mapping with free keys, read as a
+    tuple of (key, value) pairs and validated by the section's cross-check)."""
+    meta = dict(lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open, choices=choices, doc=doc, mapping=mapping)
     if isinstance(default, (list, dict)):
         return field(default_factory=lambda: default, metadata=meta)
     return field(default=default, metadata=meta)
@@ -416,6 +417,95 @@ class RigSpec:
     anti_windup_per_s: float = _f(200.0, lo=0, hi=1e6, doc="back-calculation gain on the shaping-filter state")
 
 
+# ---------------------------------------------------------------------------------------------
+# Plant uncertainty (verified on samples, not proven for the box)
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class UncertaintySpec:
+    """Ranges of plant parameters over which verification samples the loop."""
+
+    parameters: tuple = _f((), mapping=True,
+                           doc="plant parameter -> 'p%' (nominal +- p percent) or [lo, hi]; any numeric key of "
+                               "plant.reference, or m_g of plant.identified")
+    identified_scale: tuple = _f((), mapping=True,
+                                 doc="identified plants: function (a21, a22, a23, a31, a33, b21, Ce_nF, Re_kohm) -> "
+                                     "scale factor 'p%' (1 +- p/100) or [lo, hi]")
+    samples: int = _f(16, lo=0, hi=1000, doc="space-filling (Latin hypercube) plant samples besides the vertices")
+    max_vertices: int = _f(16, lo=0, hi=1024, doc="all 2^P vertices of the box when there are at most this many, "
+                                                  "else a seeded subset of this many (incl. the all-low and all-high corners)")
+    seed: int = _f(0, lo=0, doc="seed of the vertex subset and of the space-filling sample")
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.parameters or self.identified_scale)
+
+
+_PERCENT = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*%\s*$")
+_SCALED_FUNCTIONS = ("a21", "a22", "a23", "a31", "a33", "b21", "Ce_nF", "Re_kohm")
+
+
+def _range(path: str, given, nominal: float, meta) -> tuple[float, float]:
+    """[lo, hi] from 'p%' (relative to ``nominal``) or a two-number list, checked against ``meta``."""
+    if isinstance(given, str) and _PERCENT.match(given):
+        p = float(_PERCENT.match(given).group(1))
+        if not 0.0 < p < 100.0:
+            raise SpecError(f"{path}: {_fmt(given)} is out of range; allowed: a percentage > 0 and < 100")
+        if nominal == 0.0:
+            raise SpecError(f"{path}: {_fmt(given)} is relative to the nominal value 0 and spans nothing; "
+                            f"give an absolute range [lo, hi]")
+        lo, hi = sorted((nominal * (1 - p / 100.0), nominal * (1 + p / 100.0)))
+    elif isinstance(given, tuple) and len(given) == 2:
+        lo = _number(f"{path}[0]", given[0], integer=False)
+        hi = _number(f"{path}[1]", given[1], integer=False)
+        if not lo < hi:
+            raise SpecError(f"{path}: {list(given)} is not a range; allowed: [lo, hi] with lo < hi")
+    else:
+        shown = list(given) if isinstance(given, tuple) else given
+        raise SpecError(f"{path}: {_fmt(shown)} is not a range; allowed: 'p%' (nominal +- p percent, e.g. '10%') "
+                        f"or [lo, hi]")
+    for end, v in (("lower", lo), ("upper", hi)):
+        try:
+            _check_range(path, v, meta)
+        except SpecError:
+            raise SpecError(f"{path}: the {end} end {v:.6g} of {_fmt(list(given) if isinstance(given, tuple) else given)} "
+                            f"is out of range; allowed: {_allowed(meta)}") from None
+    return float(lo), float(hi)
+
+
+def _check_uncertainty(spec: Spec) -> Spec:
+    """Validate ``uncertainty`` against the plant kind and turn its values into (name, lo, hi)."""
+    u, ps = spec.uncertainty, spec.plant
+    section = ps.reference if ps.kind == "reference" else ps.identified
+    numeric = {f.name: f for f in dataclasses.fields(section) if f.type in (float, "float")}
+    if ps.kind == "identified":
+        numeric = {k: f for k, f in numeric.items() if k == "m_g"}
+    params = []
+    for name, given in u.parameters:
+        path = f"uncertainty.parameters.{name}"
+        if name not in numeric:
+            hint = "" if ps.kind == "reference" else "; scale the identified functions with uncertainty.identified_scale"
+            raise SpecError(f"{path}: unknown parameter of the {ps.kind} plant; allowed: {', '.join(numeric)}{hint}")
+        params.append((name,) + _range(path, given, float(getattr(section, name)), numeric[name].metadata))
+    scales = []
+    if u.identified_scale and ps.kind != "identified":
+        raise SpecError(f"uncertainty.identified_scale: only for plant.kind identified (this plant is {ps.kind}); "
+                        f"give ranges of its parameters in uncertainty.parameters")
+    for name, given in u.identified_scale:
+        path = f"uncertainty.identified_scale.{name}"
+        if name not in _SCALED_FUNCTIONS:
+            raise SpecError(f"{path}: unknown function; allowed: {', '.join(_SCALED_FUNCTIONS)}")
+        scales.append((name,) + _range(path, given, 1.0, dict(lo=0, lo_open=True)))
+    if ps.kind == "reference":
+        r = dict((n, (lo, hi)) for n, lo, hi in params)
+        r_in = r.get("r_in_mm", (section.r_in_mm,) * 2)
+        r_out = r.get("r_out_mm", (section.r_out_mm,) * 2)
+        if r_out[0] <= r_in[1]:
+            raise SpecError(f"uncertainty.parameters: r_out_mm (down to {r_out[0]:g}) must exceed r_in_mm "
+                            f"(up to {r_in[1]:g}) everywhere in the box")
+    return dataclasses.replace(spec, uncertainty=dataclasses.replace(u, parameters=tuple(params),
+                                                                     identified_scale=tuple(scales)))
+
+
 @dataclass(frozen=True)
 class Spec:
     """One experiment: plant, desired behaviour, design and (for simulate) the rig run."""
@@ -431,6 +521,7 @@ class Spec:
     simulation: SimulationSpec = _sub(SimulationSpec)
     sensing: SensingSpec = _sub(SensingSpec)
     rig: RigSpec = _sub(RigSpec)
+    uncertainty: UncertaintySpec = _sub(UncertaintySpec)
 
 
 @dataclass(frozen=True)
@@ -526,6 +617,10 @@ def _parse_value(path: str, tp, v, meta):
         if not isinstance(v, bool):
             raise SpecError(f"{path}: {_fmt(v)} is not true or false")
         return v
+    if tp is tuple and meta.get("mapping"):
+        if not isinstance(v, dict):
+            raise SpecError(f"{path}: {_fmt(v)} is not a mapping of keys to values")
+        return tuple((str(k), _freeze(f"{path}.{k}", x)) for k, x in v.items())
     if tp is tuple:
         if not isinstance(v, (list, tuple)):
             raise SpecError(f"{path}: {_fmt(v)} is not a list")
@@ -715,7 +810,7 @@ def _cross_checks(spec: Spec) -> Spec:
         raise SpecError("force.path: missing; kind csv needs the path of a CSV file with columns time_s, force_N")
     if f.kind == "am_square" and f.high_N < f.low_N:
         raise SpecError(f"force.high_N: {f.high_N} must be at least force.low_N ({f.low_N})")
-    return spec
+    return _check_uncertainty(spec)
 
 
 def read_force_csv(path_text: str, base_dir: Path | None) -> tuple[np.ndarray, np.ndarray]:
@@ -842,6 +937,8 @@ def schema_rows(cls=Spec, prefix: str = ""):
         m = f.metadata
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         rule = "one of " + ", ".join(m["choices"]) if m.get("choices") else _allowed(m)
+        if m.get("mapping"):
+            default, rule = {}, "a mapping"
         yield key, default, rule, m.get("doc", "")
 
 

@@ -21,15 +21,18 @@ ROOT = Path(__file__).resolve().parents[1]
 SPECS_DIR = ROOT / "specs"
 
 # -- small specs ---------------------------------------------------------------------------------
-FAST_DESIGN = "design: {grid_points: 12}\n"
-"""A 12-point design grid: the synthesis takes ~0.2 s and still verifies on the 120-point dense grid."""
+FAST_DESIGN = "design: {grid_points: 12, y_min_mm: 2.2, y_max_mm: 3.2}\n"
+"""A 12-point design grid on the domain of specs/fig8c.yaml, for the k* = 0.2 N/mm specs: the
+synthesis takes ~0.2 s and its gain passes every check on the 120-point dense grid (the default
+0.5-5 mm domain asks for a gain the self-sensed rig loop cannot carry)."""
 
-DESIGNED_SPEC = "name: lin\nprofile: {k_star_N_per_mm: 0.013}\ndesign: {grid_points: 20}\n"
-"""The soft linear spring of Fig. 8(a) on a 20-point grid: designed and verified."""
+DESIGNED_SPEC = ("name: lin\nprofile: {k_star_N_per_mm: 0.013}\n"
+                 "design: {grid_points: 20, y_min_mm: 0.9, y_max_mm: 2.9}\n")
+"""The soft linear spring of Fig. 8(a) on a 20-point grid over its domain: designed and verified."""
 
 INFEASIBLE_SPEC = "name: tight\nshaping: {M_s: 0.5}\ndesign: {grid_points: 20}\n"
-"""M_s = 0.5 asks for a high-frequency interaction-error bound the plant cannot meet with
-lambda = 1 (synthesis reports min lambda ~ 2.1): a certified-infeasible design."""
+"""M_s = 0.5 puts the shaping filter's own feedthrough 1/M_s = 2 above lambda = 1: infeasible
+for every K, decided before any solver runs."""
 
 QUICK_RUN = ("simulation: {duration_s: 1.0, warmup_s: 0.3, modes: [ideal]}\n"
              "force: {kind: sine, frequency_hz: 1.0, mean_N: 0.04, amplitude_N: 0.02}\n")

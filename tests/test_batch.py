@@ -14,7 +14,7 @@ from dea_ic_cli.cli import EXIT_BATCH_FAILED
 
 pytestmark = pytest.mark.slow
 
-GOOD = "design: {grid_points: 12}\n" + QUICK_RUN + "profile: {k_star_N_per_mm: 0.2}\n"
+GOOD = "design: {grid_points: 12, y_min_mm: 2.2, y_max_mm: 3.2}\n" + QUICK_RUN + "profile: {k_star_N_per_mm: 0.2}\n"
 
 
 def _rows(tmp_path):

@@ -57,21 +57,22 @@ def test_design_writes_verified_design_and_json(tmp_path):
     assert res.code == 0, res.err
     summary = json.loads(res.out)
     assert summary["status"] == "designed" and len(summary["K"]) == 3
-    assert [c["passed"] for c in summary["checks"]] == [True] * 8
+    assert [c["passed"] for c in summary["checks"]] == [True] * 13  # 9 of the certificate, 4 of the loop
     f = tmp_path / "results" / "lin" / "design.h5"
     with h5py.File(f) as h5:
         assert h5["design/K"].attrs["units"] == "kV^2 per unit of each x_m entry (K_element_units)"
         assert list(h5["design"].attrs["state_units"]) == ["mm s", "mm", "mm/s"]
     assert not list(f.parent.glob(".*tmp*"))  # no temporary file left behind
     res = run_cli(["verify", str(f)], tmp_path)
-    assert res.code == 0 and "certificate verified (8 checks passed)" in res.out
+    assert res.code == 0 and "certificate verified (13 checks passed)" in res.out
 
 
 def test_infeasible_design_exits_3(tmp_path):
     spec = write_spec(tmp_path, "hard", FAST_DESIGN + "shaping: {M_s: 0.8}\n")
     res = run_cli(["design", str(spec)], tmp_path)
     assert res.code == 3
-    assert res.err.strip().splitlines()[-1].startswith("error: design infeasible: the smallest lambda")
+    assert res.err.strip().splitlines()[-1].startswith("error: design infeasible: design.lambda = 1 is not above "
+                                                       "the shaping filter's own feedthrough")
     assert "INFEASIBLE" in res.out
 
 
@@ -156,7 +157,7 @@ def test_three_command_flow_and_stale_chain(tmp_path):
 def test_an_edited_force_csv_makes_the_design_stale(tmp_path):
     (tmp_path / "force.csv").write_text("time_s,force_N\n0,0.03\n1,0.05\n")
     spec = write_spec(tmp_path, "csv", "profile: {k_star_N_per_mm: 0.2}\n"
-                      "design: {grid_points: 12, f_min_N: 0.02, f_max_N: 0.06}\n"
+                      "design: {grid_points: 12, y_min_mm: 2.2, y_max_mm: 3.2, f_min_N: 0.02, f_max_N: 0.06}\n"
                       "force: {kind: csv, path: force.csv}\n"
                       "simulation: {duration_s: 0.3, warmup_s: 0.1, modes: [ideal]}\n")
     res = run_cli(["design", str(spec)], tmp_path)
@@ -169,7 +170,8 @@ def test_an_edited_force_csv_makes_the_design_stale(tmp_path):
 
 
 # -- issue 11: silent wrong answers, memory, path safety -------------------------------------------
-ABOVE = (FAST_DESIGN + "profile: {kind: linear, k_star_N_per_mm: 0.013, y0_star_mm: 4.0}\n"
+ABOVE = ("design: {grid_points: 12, y_min_mm: 0.9, y_max_mm: 4.0}\n"
+         "profile: {kind: linear, k_star_N_per_mm: 0.013, y0_star_mm: 4.0}\n"
          "simulation: {duration_s: 1.0, warmup_s: 0.2, modes: [ideal]}\n")
 """A soft spring whose achievable force window (0 V to 2.5 kV) has a hole at 0.034-0.039 N and
 ends at 0.044 N (model.statics.profile_region_check on the reference plant)."""
@@ -290,3 +292,52 @@ def test_validate_refuses_what_design_would_refuse_naming_the_spec(tmp_path, tex
         res = run_cli([cmd, str(spec)], tmp_path)
         assert res.code == 2
         assert res.err.strip().splitlines()[-1].startswith(f"error: {spec}: {message}")
+
+
+def test_a_tampered_gain_fails_verify(tmp_path):
+    """design.h5 whose K was multiplied by 3: (24) certifies Y P1^-1, not 3 K.  Edited in place the
+    file no longer matches its content hash (exit 6); rewritten consistently, with a fresh hash, the
+    certificate check (32) fails it (exit 4)."""
+    import dataclasses
+
+    from dea_ic_cli.io.hdf5 import read_design, write_design
+    from dea_ic_cli.spec import load_spec
+
+    spec = write_spec(tmp_path, "lin", FAST_DESIGN + "profile: {k_star_N_per_mm: 0.2}\n")
+    res = run_cli(["design", str(spec)], tmp_path)
+    assert res.code == 0, res.err
+    f = tmp_path / "results" / "lin" / "design.h5"
+    df = read_design(f)
+    write_design(f, load_spec(spec), df.inputs, dataclasses.replace(df.design, K=3.0 * df.design.K))
+    res = run_cli(["verify", str(f)], tmp_path)
+    assert res.code == 4
+    assert "K = Y P1^-1 (32), relative difference of the stored K: 2 <= 1e-06 -> FAILED" in res.out
+    assert "does not verify" in res.err and "Traceback" not in res.out + res.err
+    with h5py.File(f, "a") as h5:
+        h5["design/K"][...] = h5["design/K"][()] / 3.0
+    assert run_cli(["verify", str(f)], tmp_path).code == 6  # edited in place: damaged
+
+
+def test_a_spec_without_design_block_is_never_reported_as_designed(tmp_path):
+    """The default domain 0.5-5 mm gives gains the rig loop cannot run: exit 4, the failing check
+    and the fix named, K null in --json (the candidate under its own name), verify re-runs it."""
+    spec = write_spec(tmp_path, "plain", "{}\n")
+    res = run_cli(["design", str(spec), "--json"], tmp_path)
+    assert res.code == 4
+    summary = json.loads(res.out)
+    assert summary["status"] == "verification_failed" and summary["K"] is None
+    assert len(summary["K_candidate"]) == 3
+    failed = [c["name"] for c in summary["checks"] if not c["passed"]]
+    assert any(n.startswith("self-sensed rig loop slowest decay") for n in failed)
+    assert "Binding:" in summary["advice"] and "narrow the design domain" in summary["advice"]
+    assert "self-sensed rig loop" in res.err and "DESIGNED" not in res.out
+    res = run_cli(["design", str(spec)], tmp_path)
+    assert res.code == 4 and "DESIGNED and verified" not in res.out and "VERIFICATION FAILED" in res.out
+    assert "candidate gain (FAILED verification, not a result)" in res.out
+    f = tmp_path / "results" / "plain" / "design.h5"
+    with h5py.File(f) as h5:
+        assert "K" not in h5["design"] and "K_candidate" in h5["design"]
+    res = run_cli(["verify", str(f)], tmp_path)
+    assert res.code == 4 and "self-sensed rig loop slowest decay" in res.err
+    res = run_cli(["simulate"], tmp_path)
+    assert res.code == 4 and "verification failed" in res.err

@@ -2,22 +2,30 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from dea_ic_cli.design import lmi
 from dea_ic_cli.design.conditions import lmi24, lmi27, normalisation_for
 from dea_ic_cli.design.synthesis import design_from_spec, grids, model_from_spec, reverify
-from dea_ic_cli.design.verify import hinf_norm
+from dea_ic_cli.design.verify import K_CERTIFIED_REL_TOL, hinf_norm
 from dea_ic_cli.model.augmented import build_augmented
 from dea_ic_cli.spec import parse_spec
 
 HINF_TOL = 1e-5
 """hinf_norm bisects to 1e-6 relative; 1e-5 leaves room for the oracle's own rounding."""
 
-FAST = "design: {grid_points: 12}\n"
+FAST = "design: {grid_points: 12, y_min_mm: 0.9, y_max_mm: 2.9}\n"
+"""The default profile (k* = 0.013 N/mm) on the domain of specs/fig8a.yaml, whose gain passes the
+loop certificate (the default 0.5-5 mm domain does not, see test_loop_certificate.py)."""
+STIFF = "design: {grid_points: 12, y_min_mm: 2.2, y_max_mm: 3.2}\n"
+"""k* = 0.2 N/mm on the domain of specs/fig8c.yaml."""
 NARROW = "design: {grid_points: 12, y_min_mm: 1.8, y_max_mm: 3.2}\n"
 """The nonlinear specs of specs/fig9*.yaml use this domain: alpha = 0.5 turns back below 0.9 mm."""
+MSD = "design: {grid_points: 12, y_min_mm: 1.0, y_max_mm: 4.0}\n"
+"""The domain of specs/fig10*.yaml."""
 
 
 def test_hinf_norm_closed_form_second_order():
@@ -72,7 +80,7 @@ SPECS = {
 
 @pytest.mark.parametrize("name", SPECS)
 def test_every_reported_design_verifies(name):
-    head = NARROW if name in ("softening", "stiffening") else FAST
+    head = {"softening": NARROW, "stiffening": NARROW, "linear stiff": STIFF, "msd": MSD}.get(name, FAST)
     d = design_from_spec(parse_spec(head + SPECS[name]))
     assert d.status == "designed", d.advice
     v = d.verification
@@ -96,22 +104,45 @@ def test_k_equals_y_p1_inverse_in_physical_units():
 def test_verification_rejects_a_tampered_certificate():
     loaded = parse_spec(FAST)
     d = design_from_spec(loaded)
-    ok = reverify(loaded, d.normalisation, d.P1, d.P2, d.Y, d.K, d.gamma, d.lam, d.W)
+    cert = d.certificate()
+    ok = reverify(loaded, cert)
     assert ok.passed
-    bad = reverify(loaded, d.normalisation, d.P1, d.P2, -d.Y, -d.K, d.gamma, d.lam, d.W)
+    bad = reverify(loaded, replace(cert, Y=-cert.Y, K=-cert.K))
     assert not bad.passed
     names = {c.name.split(",")[0] for c in bad.failures()}
     assert "LMI (24) max eigenvalue" in names and "closed-loop spectral abscissa" in names
-    tight = reverify(loaded, d.normalisation, d.P1, d.P2, d.Y, d.K, 0.5 * d.norm_KW, d.lam, d.W)
+    tight = reverify(loaded, replace(cert, gamma=0.5 * d.norm_KW))
     assert any(c.name.startswith("||K~ W||") for c in tight.failures())
 
 
+def test_a_gain_multiplied_by_3_is_not_the_certified_gain():
+    """(24) with these P1, P2, Y certifies Y P1^-1 (32); a stored K three times larger must fail even
+    where the frozen-point checks happen to hold for it."""
+    loaded = parse_spec(FAST)
+    d = design_from_spec(loaded)
+    v = reverify(loaded, replace(d.certificate(), K=3.0 * d.K))
+    failed = [c.name for c in v.failures()]
+    assert failed and failed[0].startswith("K = Y P1^-1 (32)")
+    c32 = next(c for c in v.checks if c.name.startswith("K = Y P1^-1"))
+    assert c32.value == pytest.approx(2.0, rel=1e-9)  # |3K - K| / |K|
+    assert reverify(loaded, d.certificate()).checks[5].value <= K_CERTIFIED_REL_TOL
+
+
 def test_infeasible_is_a_result_with_advice():
-    # |D_f,a| = 1/M_s = 1.25 > lambda = 1: (24) cannot hold at any y
+    # |D_f,a| = 1/M_s = 1.25 > lambda = 1: (24) cannot hold at any y, decided before solving
     d = design_from_spec(parse_spec(FAST + "shaping: {M_s: 0.8}"))
-    assert d.status == "infeasible" and d.K is None
-    assert d.min_lambda is not None and d.min_lambda >= 1 / 0.8 * (1 - 1e-3)
-    assert "shaping.M_s" in d.advice
+    assert d.status == "infeasible" and d.K is None and d.K_candidate is None and d.attempts == ()
+    assert "shaping.M_s" in d.advice and "design.lambda" in d.advice and "1.25" in d.advice
+
+
+@pytest.mark.parametrize("grid_points", [30, 40, 50, 60, 100, 200])
+def test_lambda_below_the_feedthrough_is_infeasible_on_every_grid(grid_points):
+    """lambda = 0.3 < 1/M_s = 0.5: infeasible for every K on every grid density (once exit 4 with a
+    candidate K on 40, 50, 100 and 200 points)."""
+    d = design_from_spec(parse_spec(f"design: {{grid_points: {grid_points}, lambda: 0.3}}\nshaping: {{M_s: 2}}\n"))
+    assert d.status == "infeasible" and d.K is None and d.K_candidate is None and d.verification is None
+    assert d.attempts == ()  # no solver ran
+    assert "0.5" in d.advice and "shaping.M_s above 3.333" in d.advice
 
 
 def test_profile_outside_the_achievable_region_warns():

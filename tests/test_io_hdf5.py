@@ -64,7 +64,8 @@ def test_infeasible_design_round_trips(infeasible, tmp_path):
     assert d.status is DesignStatus.INFEASIBLE and d.K is None
     df = read_design(write_design(tmp_path / "design.h5", ls, ident, d))
     assert_same(d, df.design)
-    assert df.design.attempts[-1].status == "infeasible" and df.design.advice == d.advice
+    assert df.design.attempts == () and "feedthrough" in df.design.advice  # decided without a solver
+    assert df.design.advice == d.advice
 
 
 def test_the_resolved_spec_is_stored_beside_the_text(designed, design_path):

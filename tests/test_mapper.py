@@ -72,7 +72,8 @@ def test_optional_entries_are_absent_not_empty(infeasible, tmp_path):
         mapper.write(h5, d)
     with h5py.File(path, "r") as h5:
         assert "K" not in h5 and "verification" not in h5 and "gamma" not in h5.attrs
-        assert h5.attrs["min_lambda"] == pytest.approx(d.min_lambda)
+        # the structural infeasibility (1/M_s above lambda) is decided without the lambda diagnosis
+        assert d.min_lambda is None and "min_lambda" not in h5.attrs and "advice" in h5.attrs
 
 
 def test_declarations_travel_with_every_value(designed, tmp_path):

@@ -21,7 +21,8 @@ GONE_WITHIN_S = 5.0
 Linux; elsewhere the watchdog polls once a second)."""
 
 # A design slow enough (hundreds of grid points) that the workers are busy when the signal comes.
-SLOW = ("design: {grid_points: 400}\nsimulation: {duration_s: 1.0, warmup_s: 0.3, modes: [ideal]}\n"
+SLOW = ("design: {grid_points: 400, y_min_mm: 2.2, y_max_mm: 3.2}\n"  # the k* = 0.2 N/mm domain of specs/fig8c.yaml
+        "simulation: {duration_s: 1.0, warmup_s: 0.3, modes: [ideal]}\n"
         "force: {kind: sine, frequency_hz: 1.0, mean_N: 0.04, amplitude_N: 0.02}\n")
 
 

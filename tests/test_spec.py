@@ -401,3 +401,55 @@ def test_docs_list_every_key_with_its_default():
     spec.loader.exec_module(mod)
     text = (root / "docs" / "spec.md").read_text()
     assert mod.render(text) == text, "docs/spec.md is out of date: run `make docs`"
+
+
+# ---------------------------------------------------------------------------------------------
+# uncertainty section
+# ---------------------------------------------------------------------------------------------
+IDENT = ("plant: {kind: identified, identified: {m_g: 2.0, a21: [-5000], a22: [-50], a23: [1.0e5], a31: [0.04], "
+         "a33: [-2], b21: [0, 2400], Ce_nF: [0.11, 0, 0.005], Re_kohm: [20]}}\n")
+
+
+def test_uncertainty_ranges_relative_and_absolute():
+    u = parse_spec("uncertainty: {parameters: {C10_MPa: 10%, xi: [0.65, 0.75], m_g: '5 %'}, samples: 3}").spec.uncertainty
+    assert u.enabled and u.samples == 3
+    (n1, lo1, hi1), (n2, lo2, hi2), (n3, lo3, hi3) = u.parameters
+    assert (n1, n2, n3) == ("C10_MPa", "xi", "m_g")
+    assert (lo1, hi1) == pytest.approx((0.153, 0.187)) and (lo2, hi2) == (0.65, 0.75)
+    assert (lo3, hi3) == pytest.approx((2.05 * 0.95, 2.05 * 1.05))
+    v = parse_spec(IDENT + "uncertainty: {parameters: {m_g: [1.8, 2.2]}, identified_scale: {b21: 5%}}").spec.uncertainty
+    assert v.parameters == (("m_g", 1.8, 2.2),) and v.identified_scale == (("b21", 0.95, 1.05),)
+    assert not parse_spec("{}").spec.uncertainty.enabled
+
+
+BAD_UNCERTAINTY = [
+    ("uncertainty: {parameters: {C11_MPa: 10%}}",
+     r"^uncertainty\.parameters\.C11_MPa: unknown parameter of the reference plant; allowed: r_in_mm, .*C10_MPa"),
+    ("uncertainty: {parameters: {C10_MPa: 0.1}}",
+     r"^uncertainty\.parameters\.C10_MPa: 0\.1 is not a range; allowed: 'p%' .* or \[lo, hi\]$"),
+    ("uncertainty: {parameters: {C10_MPa: 150%}}",
+     r"^uncertainty\.parameters\.C10_MPa: '150%' is out of range; allowed: a percentage > 0 and < 100$"),
+    ("uncertainty: {parameters: {C10_MPa: [0.2, 0.1]}}",
+     r"^uncertainty\.parameters\.C10_MPa: \[0\.2, 0\.1\] is not a range; allowed: \[lo, hi\] with lo < hi$"),
+    ("uncertainty: {parameters: {xi: [0.6, 1.2]}}",
+     r"^uncertainty\.parameters\.xi: the upper end 1\.2 of \[0\.6, 1\.2\] is out of range; allowed: > 0 and <= 1$"),
+    ("uncertainty: {parameters: {C10_MPa: [0.1, ten]}}", r"^uncertainty\.parameters\.C10_MPa\[1\]: 'ten' is not a number$"),
+    ("uncertainty: {parameters: {C20_MPa: 10%}}",
+     r"^uncertainty\.parameters\.C20_MPa: '10%' is relative to the nominal value 0 and spans nothing"),
+    ("uncertainty: {parameters: [C10_MPa]}", r"^uncertainty\.parameters: \['C10_MPa'\] is not a mapping"),
+    ("uncertainty: {identified_scale: {a21: 5%}}",
+     r"^uncertainty\.identified_scale: only for plant\.kind identified \(this plant is reference\)"),
+    (IDENT + "uncertainty: {parameters: {C10_MPa: 10%}}",
+     r"^uncertainty\.parameters\.C10_MPa: unknown parameter of the identified plant; allowed: m_g; scale"),
+    (IDENT + "uncertainty: {identified_scale: {a24: 5%}}",
+     r"^uncertainty\.identified_scale\.a24: unknown function; allowed: a21, a22, a23, a31, a33, b21, Ce_nF, Re_kohm$"),
+    ("uncertainty: {parameters: {r_in_mm: [6, 12]}}", r"^uncertainty\.parameters: r_out_mm \(down to 11\) must exceed"),
+    ("uncertainty: {samples: -1}", r"^uncertainty\.samples: -1 is out of range; allowed: >= 0"),
+    ("uncertainty: {sample: 4}", r"^uncertainty\.sample: unknown key; allowed keys: parameters, identified_scale"),
+]
+
+
+@pytest.mark.parametrize("text, match", BAD_UNCERTAINTY, ids=[m[:40] for _, m in BAD_UNCERTAINTY])
+def test_bad_uncertainty_names_the_yaml_path(text, match):
+    with pytest.raises(SpecError, match=match):
+        parse_spec(text)

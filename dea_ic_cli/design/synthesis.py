@@ -2,7 +2,8 @@
 LMI problem (24), (27), K = Y P1^-1 (32), independent verification.
 
 Outcomes (:class:`DesignStatus`): 'designed' (solved and every verification check passed),
-'infeasible' (the solver certified infeasibility; ``advice`` says what binds),
+'infeasible' (lambda below the shaping filter's own feedthrough, decided before solving, or the
+solver certified infeasibility; ``advice`` says what binds),
 'numerically_unsolved' (no solver on the ladder reached an answer), and
 'verification_failed' (an answer that did not pass the NumPy checks; never reported as a success).
 """
@@ -18,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..declare import declared
-from ..model.augmented import AugmentedPlant, build_augmented
+from ..model.augmented import AugmentedPlant
 from ..model.build import (
     check_plant_on_domain,
     check_profile_on_domain,
@@ -34,7 +35,7 @@ from ..model.statics import Statics, static_analysis
 from ..spec import ForceSpec, LoadedSpec, read_force_csv
 from .conditions import Normalisation, normalisation_for
 from .lmi import INFEASIBLE, SOLVED, Attempt, solve_lmi
-from .verify import Verification, verify_design
+from .verify import Certificate, Check, Verification, VerificationSetup, verify_design
 
 log = logging.getLogger(__name__)
 
@@ -64,10 +65,11 @@ class Design:
     status: DesignStatus = field(metadata=declared(
         "-", "outcome: designed, infeasible, numerically_unsolved or verification_failed"))
     K: np.ndarray | None = field(metadata=declared(
-        "kV^2 per unit of each x_m entry (K_element_units)", "physical gain of u = -K x_m", "(18), (32)",
-        shape="(n_m,)"))
+        "kV^2 per unit of each x_m entry (K_element_units)", "physical gain of u = -K x_m (only when designed)",
+        "(18), (32)", shape="(n_m,)"))
     K_tilde: np.ndarray | None = field(metadata=declared(
-        "-", "gain in normalised coordinates (the one W weighs)", "(27), (28)", shape="(n_m,)"))
+        "-", "gain in normalised coordinates (the one W weighs), of K or of K_candidate", "(27), (28)",
+        shape="(n_m,)"))
     gamma: float | None = field(metadata=declared("-", "certified bound on ||K~ W||", "(27), (28)"))
     norm_KW: float | None = field(metadata=declared("-", "actual ||K~ W||", "(28)"))
     lam: float = field(metadata=declared("- (N/N)", "L2-gain bound lambda of f -> z", "(24)"))
@@ -102,10 +104,30 @@ class Design:
         "-", "smallest lambda achievable on the domain (infeasibility diagnosis)", "(24)"))
     infeasible_points_mm: tuple[float, ...] = field(default=(), metadata=declared(
         "mm", "grid points infeasible on their own (infeasibility diagnosis)", shape="(k,)"))
+    K_candidate: np.ndarray | None = field(default=None, metadata=declared(
+        "kV^2 per unit of each x_m entry (K_element_units)", "status verification_failed only: the solver's gain "
+        "that FAILED verification, kept for diagnosis; never a result", "(32)", shape="(n_m,)"))
+    worst_statics: Statics | None = field(default=None, metadata=declared(
+        "-", "static analysis of the worst-case plant sample of the uncertainty section (absent without one)"))
+    worst_plant_label: str = field(default="", metadata=declared(
+        "-", "which plant sample is the worst case, with its parameter values ('' without uncertainty)"))
 
     @property
     def designed(self) -> bool:
         return self.status == DESIGNED
+
+    @property
+    def gain(self) -> np.ndarray | None:
+        """The gain the certificate is about: K when designed, else the failed candidate."""
+        return self.K if self.K is not None else self.K_candidate
+
+    def certificate(self) -> Certificate | None:
+        """The certificate to re-verify (None without decision variables)."""
+        if self.P1 is None or self.P2 is None or self.Y is None or self.gain is None or self.gamma is None:
+            return None
+        yd = self.verification.y_dense_mm if self.verification is not None else self.y_grid_mm
+        return Certificate(self.P1, self.P2, self.Y, self.gain, float(self.gamma), self.lam, self.W,
+                           self.normalisation, self.y_grid_mm, yd)
 
     @property
     def y_domain_mm(self) -> tuple[float, float]:
@@ -230,11 +252,20 @@ def design_from_spec(loaded: LoadedSpec) -> Design:
                         f"domain [{spec.design.y_min_mm:g}, {spec.design.y_max_mm:g}] mm: the guarantees hold "
                         f"only while y stays in the domain (simulate stops a run that leaves it)")
 
-    aug = build_augmented(plant, profile, shaping, y)
-    aug_dense = build_augmented(plant, profile, shaping, yd)
+    setup = VerificationSetup.from_spec(spec, plant, profile, shaping, y, yd)
+    aug, aug_dense = setup.aug_grid, setup.aug_dense
     W = weight_matrix(spec, aug.n_m)
     norm0 = normalisation_for(aug, plant, profile, shaping, v_max)
+    structural = structural_infeasibility(aug_dense, lam)
     t_build = time.perf_counter()
+    if structural is not None:  # decided without a solver: every grid point is infeasible on its own
+        return Design(status=DesignStatus.INFEASIBLE, K=None, K_tilde=None, gamma=None, norm_KW=None, P1=None,
+                      P2=None, Y=None, verification=None, lam=lam, W=W, normalisation=norm0, y_grid_mm=y, aug=aug,
+                      attempts=(), warnings=tuple(warnings), statics=statics,
+                      state_names=aug.state_names[:aug.n_m], state_units=aug.state_units[:aug.n_m],
+                      timings_s=dict(build=t_build - t0, compile=0.0, solver=0.0, solve=0.0, verify=0.0,
+                                     total=time.perf_counter() - t0),
+                      advice=structural[1], infeasible_points_mm=tuple(float(v) for v in y))
     sol, norm, attempts, builds = _solve_balanced(aug, norm0, lam, W, margin)
     t_solve = time.perf_counter()
 
@@ -247,7 +278,7 @@ def design_from_spec(loaded: LoadedSpec) -> Design:
         return dict(build=setup_s, compile=float(np.nansum([a.compile_s for a in attempts])),
                     solver=float(np.nansum([a.solver_s for a in attempts])), solve=float(sum(a.solve_s for a in attempts)),
                     verify=verify_s, total=time.perf_counter() - t0)
-    if sol.outcome != SOLVED:
+    if sol.outcome != SOLVED or sol.P1 is None or sol.P2 is None or sol.Y is None or sol.gamma is None:
         if sol.outcome == INFEASIBLE:
             min_lam, bad, advice = _diagnose(aug, norm0, lam, W, margin)
         else:
@@ -259,31 +290,145 @@ def design_from_spec(loaded: LoadedSpec) -> Design:
                       Y=None, verification=None, timings_s=timings(0.0), advice=advice, min_lambda=min_lam,
                       infeasible_points_mm=tuple(bad), **common)
 
-    K_tilde = norm.gain_from_solver(sol.K_hat)
+    K_tilde = norm.gain_from_solver(np.linalg.solve(sol.P1, sol.Y))  # (32), solver coordinates
     K = norm.gain_to_physical(K_tilde)
-    ver = verify_design(aug, aug_dense, norm, sol.P1, sol.P2, sol.Y, K, sol.gamma, lam, W)
+    cert = Certificate(sol.P1, sol.P2, sol.Y, K, float(sol.gamma), lam, W, norm, y, yd)
+    ver = verify_design(setup, cert)
     t_ver = time.perf_counter()
     status = DESIGNED if ver.passed else VERIFICATION_FAILED
-    advice = ""
-    if not ver.passed:
-        advice = ("verification failed (" + "; ".join(c.describe() for c in ver.failures())
-                  + "): increase design.grid_points so the LMI holds between grid points, or relax the spec")
-    return Design(status=status, K=K, K_tilde=K_tilde, gamma=sol.gamma,
+    advice = "" if ver.passed else advice_for(ver, setup)
+    worst_statics, worst_label, worst_warnings = _worst_plant_statics(setup, ver, profile, f_range, v_max, scan)
+    common["warnings"] = tuple(warnings) + worst_warnings
+    return Design(status=status, K=K if ver.passed else None, K_candidate=None if ver.passed else K,
+                  K_tilde=K_tilde, gamma=sol.gamma,
                   norm_KW=float(np.linalg.norm(K_tilde @ W, 2)), P1=sol.P1, P2=sol.P2, Y=sol.Y,
-                  verification=ver, timings_s=timings(t_ver - t_solve), advice=advice, **common)
+                  verification=ver, timings_s=timings(t_ver - t_solve), advice=advice,
+                  worst_statics=worst_statics, worst_plant_label=worst_label, **common)
 
 
-def reverify(loaded: LoadedSpec, normalisation: Normalisation, P1, P2, Y, K, gamma: float, lam: float,
-             W) -> Verification:
+def structural_infeasibility(aug_dense: AugmentedPlant, lam: float) -> tuple[float, str] | None:
+    """(|D_f,a|, advice) when lambda cannot exceed the feedthrough |D_f,a| of (15), a lower bound
+    of every achievable lambda.
+
+    The lower-right block [[-I, D_f,a^T], [D_f,a, -lambda^2 I]] of (24) is negative definite only
+    if lambda > |D_f,a(y)|, and ||T_fz||_inf >= |D_f,a| for every K (the feedthrough does not
+    depend on K).  For Table I rows 1-2, D_f,a = (k*/M_s)(1/k*) = 1/M_s: lambda <= 1/M_s is
+    infeasible whatever the grid.  Decided before any solver runs.
+    """
+    d = float(np.max(np.abs(aug_dense.D_fa)))
+    if lam > d:
+        return None
+    return d, (f"design.lambda = {lam:g} is not above the shaping filter's own feedthrough |D_f,a| = {d:.4g} "
+               f"(1/M_s for this profile), so (24) cannot hold for any K, on any grid: raise design.lambda above "
+               f"{d:.4g} or raise shaping.M_s above {1.0 / lam:.4g}")
+
+
+def _worst_plant_statics(setup: VerificationSetup, ver: Verification, profile: Profile, f_range, v_max: float,
+                         scan) -> tuple[Statics | None, str, tuple[str, ...]]:
+    """(statics, label, warnings) of the worst-case plant sample: its curves, equilibria, unstable
+    bands and achievable region (Fig. 2(d), 3); (None, '', ()) without an uncertainty section."""
+    smp = setup.samples
+    if ver.worst_sample is None or smp is None:
+        return None, "", ()
+    from ..model.uncertainty import plant_at
+
+    j = ver.worst_sample
+    label = f"plant sample {j} ({smp.describe(j)})"
+    st = static_analysis(plant_at(setup.plant, smp.box, smp.values[j]), profile, v_max, scan, f_range)
+    warnings: tuple[str, ...] = ()
+    if st.region is not None and not st.region.ok:
+        spans = ", ".join(f"{a:.4g}-{b:.4g} N" for a, b in st.region.offending_ranges())
+        warnings = (f"for the worst-case {label} the desired profile leaves the achievable region for forces "
+                    f"{spans}",)
+    return st, label, warnings
+
+
+def _fmt_check(c: Check) -> str:
+    return c.describe().replace(" -> FAILED", "")
+
+
+def advice_for(ver: Verification, setup: VerificationSetup) -> str:
+    """The failing checks, why they fail (the first reason binds) and what to change."""
+    fails = ver.failures()
+    names = [c.name for c in fails]
+    st = setup.settings
+    fastest = float(np.abs(ver.poles_dense).max())
+    reasons: list[str] = []
+    changes: list[str] = []
+
+    def has(prefix):
+        return any(n.startswith(prefix) for n in names)
+
+    def want(*items):
+        changes.extend(i for i in items if i not in changes)
+    smaller_gain = ("narrow the design domain (design.y_min_mm / y_max_mm; the secant a21 ~ 1/y makes the gain grow "
+                    "as y_min falls)", "lower shaping.omega_k_rad_per_s", "raise design.lambda",
+                    "weight the gain more (design.W)")
+    if has("K = Y P1^-1"):
+        reasons.append("the stored K is not the gain the decision variables certify (altered file or foreign writer)")
+        want("re-run 'dea-ic design'")
+    if has("LMI (24) max eigenvalue, design grid") or has("P1 min") or has("P2 min") or has("LMI (27)"):
+        reasons.append("the solver's answer violates the LMIs at the design grid itself: a numerical failure of the "
+                       "solver, not a property of the spec")
+        want("try another design.grid_points or a larger design.lmi_margin", "relax the spec (shaping.M_s up, "
+             "shaping.omega_k_rad_per_s down, design.lambda up)")
+    elif has("LMI (24) max eigenvalue, dense grid") or has("closed-loop spectral abscissa, dense") \
+            or has("frozen-point H-inf"):
+        reasons.append("(24) holds on the design grid but not between its points")
+        want("increase design.grid_points")
+    sampled = [c for c in fails if c.name.startswith("sampled-data")]
+    rig = [c for c in fails if c.name.startswith("self-sensed rig loop slowest")]
+    noise = [c for c in fails if c.name.startswith("self-sensed rig loop noise")]
+    if sampled:
+        c = sampled[0]
+        reasons.append(f"the loop is too fast for control at {st.control_rate_hz:g} Hz with "
+                       f"{st.control_delay_samples} period(s) of computation delay ({_fmt_check(c)}; fastest "
+                       f"continuous closed-loop pole {fastest:.3g} rad/s = {fastest * st.Tc_s:.2f} rad per control "
+                       f"period)")
+        want(*smaller_gain, "raise simulation.control_rate_hz or lower simulation.control_delay_samples")
+    if rig:
+        c = rig[0]
+        rt_dense = ver.rig_true_feedback_decay_dense
+        rt = (None if rt_dense is None else float(rt_dense.max())) if "worst of" not in c.name \
+            else ver.uncertain_rig_true_feedback_decay
+        if rt is not None and rt <= ver.decay_limit_per_s:
+            reasons.append(f"the loop is too fast for its sensing ({_fmt_check(c)}): fed the true displacement the "
+                           f"same rig loop decays (slowest {rt:.3g} 1/s), with the self-sensing chain "
+                           f"(RLS memory {st.T_s / max(1e-12, 1 - st.forgetting) * 1e3:.3g} ms, latency "
+                           f"{st.rls_latency_samples} samples, observer {st.observer_hz:g} Hz) it does not")
+            want(*smaller_gain, "or ask less of the sensing: lower simulation.control_delay_samples, a faster RLS "
+                                "estimate (sensing.forgetting lower)")
+        else:
+            reasons.append(f"the rig loop (Linear Actuator 2 through the load cell, force loop, computation delay "
+                           f"{st.control_delay_samples}) is unstable or too slow with this gain ({_fmt_check(c)})")
+            want(*smaller_gain, "lower simulation.control_delay_samples")
+    if noise and not (rig and not np.isfinite(noise[0].value)):
+        c = noise[0]
+        reasons.append(f"the gain is too large for the measurement noise: it drives u with an RMS of {c.value:.3g} "
+                       f"of the actuation range (limit {c.limit:g}) at y = {c.where_y_mm:.2f} mm")
+        want(*smaller_gain)
+    if any("worst of" in n for n in names) and ver.worst_sample is not None and setup.samples is not None:
+        reasons.append(f"worst-case plant: sample {ver.worst_sample} ({setup.samples.describe(ver.worst_sample)}); "
+                       f"the design for the nominal plant does not carry it")
+        want("narrow the uncertainty ranges or the design domain")
+    head = "verification failed: " + "; ".join(_fmt_check(c) for c in fails)
+    why = (". Binding: " + reasons[0] + (". Also: " + "; ".join(reasons[1:]) if len(reasons) > 1 else "")) \
+        if reasons else ""
+    return head + why + (". Change: " + "; ".join(changes) if changes else "")
+
+
+def reverify(loaded: LoadedSpec, certificate: Certificate, uncertainty: bool = True) -> Verification:
     """Re-run every verification check of a stored certificate, without a solver.
 
-    The plant and the augmented matrices are rebuilt from the stored spec text on the design grid
-    and on the dense grid; the decision variables come from the stored design.
+    The plant, the augmented matrices and the loop settings are rebuilt from the stored spec text
+    on the design grid and on the dense grid; the decision variables and K come from ``certificate``.
     """
     spec = loaded.spec
     plant, profile, shaping = model_from_spec(loaded)
     y, yd = grids(spec)
-    aug = build_augmented(plant, profile, shaping, y)
-    aug_dense = build_augmented(plant, profile, shaping, yd)
-    return verify_design(aug, aug_dense, normalisation, np.asarray(P1), np.asarray(P2), np.asarray(Y),
-                         np.asarray(K), float(gamma), float(lam), np.asarray(W))
+    setup = VerificationSetup.from_spec(spec, plant, profile, shaping, y, yd)
+    c = certificate
+    cert = Certificate(np.asarray(c.P1, dtype=float), np.asarray(c.P2, dtype=float), np.asarray(c.Y, dtype=float),
+                       np.asarray(c.K, dtype=float), float(c.gamma), float(c.lam), np.asarray(c.W, dtype=float),
+                       c.normalisation, y, yd)
+    return verify_design(setup, cert, uncertainty=uncertainty)

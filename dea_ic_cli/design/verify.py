@@ -1,24 +1,81 @@
-"""Solver-independent verification of a design (NumPy/SciPy only).
+"""Solver-independent verification of a design: the certificate of (24), (27), (32) and the
+loop that runs (NumPy/SciPy only).
 
-Given the returned P1, P2, Y and K, re-evaluate on the design grid and on a grid at least ten
-times denser: the LMI (24) (largest eigenvalue, must be < 0), P1 > 0, P2 > 0, (27) (smallest
-eigenvalue, must be > 0), the closed-loop spectral abscissa of (15) with (18) (must be < 0), the
-frozen-point H-infinity norm from f to z (Hamiltonian bisection, must be <= lambda) and
-||K~ W|| against gamma (28).  A design is reported as designed only if every check passes.
+Given a :class:`Certificate` (P1, P2, Y, K, gamma, lambda, W, the normalisation and the grids),
+:func:`verify_design` re-evaluates, without any solver:
+
+Certificate of the continuous design (nominal plant)
+    (24) on the design grid and on the dense grid (largest eigenvalue < 0), P1 > 0, P2 > 0,
+    (27) (smallest eigenvalue > 0), ||K~ W|| < gamma (28), and **K = Y P1^-1 (32)**: the stored
+    gain must be the one the decision variables certify (to ``K_CERTIFIED_REL_TOL``).
+Continuous frozen closed loop (15) + (18) on the dense grid
+    spectral abscissa < 0 and the H-infinity norm from f to z <= lambda (Hamiltonian iteration).
+Sampled-data loop (:mod:`.loop`, ``sampled``)
+    the loop at the control rate with the ZOH, the computation delay and the amplifier, true
+    feedback, f held over each control period: its slowest mode must decay at least
+    ``DECAY_MARGIN_FRACTION`` as fast as the continuous design's slowest mode, and its l2 gain
+    from the (held) force to z must stay <= lambda.
+Self-sensed rig loop (:mod:`.loop`, ``rig``)
+    the loop of the emulation's rig mode (self-sensing chain and observer, actuator and load cell,
+    force loop): the same decay margin; the RMS of u driven by the measured self-sensing and
+    load-cell noise must stay below ``NOISE_U_RMS_MAX_FRACTION`` of the actuation range.
+Plant uncertainty (when the spec has an ``uncertainty`` section)
+    the continuous, sampled-data and rig checks with the same K for every plant of a sample of the
+    parameter box (the nominal model in the calibration and the observer, the sampled plant as the
+    truth); the worst case, where it occurs and which parameters drive it are reported.  Verified
+    on samples, not proven for the box.
+
+A design is reported as designed only if every check passes.
 """
 
 from __future__ import annotations
 
+import logging
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..declare import declared
-from ..model.augmented import AugmentedPlant
+from ..model.augmented import AugmentedPlant, build_augmented
+from ..model.plant import Plant
+from ..model.profiles import Profile
+from ..model.shaping import ShapingFilter
+from ..model.uncertainty import PlantSample, box_from_spec, plant_at, sample_box, spearman
+from ..spec import Spec
 from .conditions import Normalisation, NormalisedPlant, lmi24, lmi27
+from .loop import RIG, SAMPLED, LoopSettings, build_loop, decay_rates, hinf_force_to_z, loop_noise
+from .norms import HINF_REL_TOL, hinf_norm, hinf_norm_batch  # noqa: F401  (hinf_norm re-exported)
 
-HINF_REL_TOL = 1e-6
-"""Relative accuracy of the H-infinity norm bisection."""
+log = logging.getLogger(__name__)
+
+K_CERTIFIED_REL_TOL = 1e-6
+"""Relative 2-norm difference allowed between the stored K and K = Y P1^-1 (32) recomputed from
+the stored P1 and Y.  Both are float64; recomputing costs rounding of order cond(P1) x 1e-16
+(P1 is balanced close to the identity, cond(P1) < 1e4 on the shipped designs), so 1e-6 leaves six
+orders of magnitude for rounding while any tampering above one part per million fails."""
+
+DECAY_MARGIN_FRACTION = 0.5
+"""The loop that runs must decay at least this fraction as fast as the continuous design's
+slowest mode (limit = DECAY_MARGIN_FRACTION x its spectral abscissa): sampling, delay, sensing
+and plant error may slow the slowest transient down to twice the designed time constant, no more.
+Stated as a continuous-equivalent rate ln|z| / T because slow modes sit at |z| ~ 1 (-2 1/s at
+5 kHz is |z| = 0.9996)."""
+
+NOISE_U_RMS_MAX_FRACTION = 0.10
+"""Largest RMS of u driven by the measurement noise, as a fraction of the rig's actuation range
+of u: three standard deviations then span +-30 % of the range, so that the noise alone saturates u
+less than 0.3 % of the time and the rest of the range is left to the commanded motion."""
+
+SENSING_NOISE_POINTS = 9
+"""Displacements at which the self-sensing noise is measured (spread over the dense grid and
+interpolated linearly between them)."""
+
+CAL_SCAN_POINTS = 4001
+"""Resolution of the nominal calibration curve inverted to find the believed y_raw of a sampled plant."""
+
+UNCERTAIN_METRICS = ("spectral_abscissa", "hinf", "sampled_decay", "sampled_hinf", "rig_decay", "u_noise_fraction")
+"""Per-plant-sample quantities of the uncertainty checks (order of the uncertain_* arrays)."""
 
 
 @dataclass(frozen=True)
@@ -39,15 +96,54 @@ class Check:
 
 
 @dataclass(frozen=True)
+class Certificate:
+    """What a design claims, in the form a verifier needs (a stage object of the pipeline).
+
+    Attributes
+    ----------
+    P1 : (n_m, n_m), P2 : (1, 1), Y : (n_m,)
+        Decision variables of (22), (23) in solver coordinates (see ``normalisation``).
+    K : (n_m,)
+        The physical gain of u = -K x_m (18) that will run; the check (32) tests it is Y P1^-1.
+    gamma : float
+        Bound of (27)-(28) on ||K~ W||.
+    lam : float
+        lambda of (24).
+    W : (n_m, n_m)
+        Weight of (27), normalised coordinates.
+    normalisation : Normalisation
+        Coordinates of the decision variables (design.conditions).
+    y_grid_mm : (N,)
+        Design grid; ``y_dense_mm`` (M,) the verification grid.
+    """
+
+    P1: np.ndarray
+    P2: np.ndarray
+    Y: np.ndarray
+    K: np.ndarray
+    gamma: float
+    lam: float
+    W: np.ndarray
+    normalisation: Normalisation
+    y_grid_mm: np.ndarray
+    y_dense_mm: np.ndarray
+
+    def K_from_decision_variables(self) -> np.ndarray:
+        """K = Y P1^-1 (32) mapped to physical units."""
+        n = self.normalisation
+        return n.gain_to_physical(n.gain_from_solver(np.linalg.solve(self.P1, self.Y)))
+
+
+@dataclass(frozen=True)
 class Verification:
     """All checks and the per-point curves behind them (axis 0 = dense grid point).
 
-    Fields declare their units and meaning (``field(metadata=...)``).
+    The ``uncertain_*`` fields are None without an uncertainty section.
     """
 
     passed: bool = field(metadata=declared("-", "every check passed"))
     checks: tuple[Check, ...] = field(metadata=declared(
-        "-", "one entry per check, in the order they were run", "(22), (24), (27), (28)"))
+        "-", "one entry per check, in the order they were run", "(22), (24), (27), (28), (32)"))
     y_dense_mm: np.ndarray = field(metadata=declared(
         "mm", "dense verification grid (at least 10x the design grid)", shape="(M,)"))
     lmi24_max_eig_dense: np.ndarray = field(metadata=declared(
@@ -63,6 +159,54 @@ class Verification:
     poles_dense: np.ndarray = field(repr=False, metadata=declared(
         "1/s (real part), rad/s (imaginary part)", "frozen closed-loop poles (complex), axis 0 = dense grid point",
         "(15), (18)", shape="(M, n_a)"))
+    K_certified: np.ndarray | None = field(default=None, metadata=declared(
+        "kV^2 per unit of each x_m entry", "K = Y P1^-1 recomputed from the stored decision variables", "(32)", shape="(n_m,)"))
+    decay_limit_per_s: float = field(default=float("nan"), metadata=declared(
+        "1/s", "decay-rate limit of the sampled-data and rig loops: DECAY_MARGIN_FRACTION x the slowest continuous decay"))
+    sampled_decay_dense: np.ndarray | None = field(default=None, metadata=declared(
+        "1/s", "sampled-data loop: slowest decay rate ln|z|/T, axis 0 = dense grid point", shape="(M,)"))
+    sampled_hinf_dense: np.ndarray | None = field(default=None, metadata=declared(
+        "N/N", "sampled-data loop: l2 gain from the held force to z, axis 0 = dense grid point", shape="(M,)"))
+    rig_decay_dense: np.ndarray | None = field(default=None, metadata=declared(
+        "1/s", "self-sensed rig loop: slowest decay rate ln|z|/T, axis 0 = dense grid point", shape="(M,)"))
+    rig_true_feedback_decay_dense: np.ndarray | None = field(default=None, metadata=declared(
+        "1/s", "the rig loop fed the true y (diagnosis of the sensing's share), axis 0 = dense grid point", shape="(M,)"))
+    u_noise_rms_dense: np.ndarray | None = field(default=None, metadata=declared(
+        "kV^2", "rig loop: RMS of u driven by self-sensing and load-cell noise, axis 0 = dense grid point", shape="(M,)"))
+    sensing_error_rms_dense: np.ndarray | None = field(default=None, metadata=declared(
+        "mm", "rig loop: predicted RMS of y_hat - y from the noise, axis 0 = dense grid point", shape="(M,)"))
+    sensing_noise_rms_dense: np.ndarray | None = field(default=None, metadata=declared(
+        "mm", "measured RMS of y_raw for a static actuator (compiled sensing chain), axis 0 = dense grid point", shape="(M,)"))
+    u_range_kV2: float = field(default=float("nan"), metadata=declared("kV^2", "width of the rig's actuation range of u"))
+    uncertain_parameter_names: tuple[str, ...] | None = field(default=None, metadata=declared(
+        "-", "names of the uncertain plant parameters (axis 1 of uncertain_samples)"))
+    uncertain_samples: np.ndarray | None = field(default=None, metadata=declared(
+        "parameter units", "plant samples, axis 0 = sample, axis 1 = parameter", shape="(S, P)"))
+    uncertain_sample_kinds: tuple[str, ...] | None = field(default=None, metadata=declared(
+        "-", "how each sample was drawn: vertex or space-filling"))
+    uncertain_metric_names: tuple[str, ...] | None = field(default=None, metadata=declared(
+        "-", "the per-sample metrics (axis 1 of uncertain_worst_by_sample, axis 0 of uncertain_worst_dense)"))
+    uncertain_worst_by_sample: np.ndarray | None = field(default=None, metadata=declared(
+        "per metric (UNCERTAIN_METRICS)", "worst value over the dense grid, axis 0 = sample, axis 1 = metric",
+        shape="(S, n_metric)"))
+    uncertain_worst_y_by_sample: np.ndarray | None = field(default=None, metadata=declared(
+        "mm", "where the worst value occurs, axis 0 = sample, axis 1 = metric", shape="(S, n_metric)"))
+    uncertain_worst_dense: np.ndarray | None = field(default=None, metadata=declared(
+        "per metric (UNCERTAIN_METRICS)", "worst value over the samples, axis 0 = metric, axis 1 = dense grid point",
+        shape="(n_metric, M)"))
+    uncertain_drivers: np.ndarray | None = field(default=None, metadata=declared(
+        "-", "rank correlation of each parameter with each metric's worst value, axis 0 = metric, axis 1 = parameter",
+        shape="(n_metric, P)"))
+    uncertain_calibration_bias_mm: np.ndarray | None = field(default=None, metadata=declared(
+        "mm", "largest |y_raw - y| over the domain from the nominal calibration of the sampled plant, axis 0 = sample",
+        shape="(S,)"))
+    uncertain_rig_true_feedback_decay: float | None = field(default=None, metadata=declared(
+        "1/s", "slowest decay of the rig loop fed the true y, for the plant sample worst in the rig-loop decay "
+               "(diagnosis of the sensing's share)"))
+    worst_sample: int | None = field(default=None, metadata=declared(
+        "-", "index of the worst-case plant sample (the worst of the least-margin uncertain check)"))
+    timings_s: dict[str, float] = field(default_factory=dict, metadata=declared(
+        "s", "seconds per verification stage: certificate, loops, uncertainty, total", volatile=True))
 
     @property
     def worst_lmi_margin(self) -> float:
@@ -73,59 +217,249 @@ class Verification:
         return [c for c in self.checks if not c.passed]
 
 
-def hinf_norm(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, rel_tol: float = HINF_REL_TOL) -> float:
-    """H-infinity norm of a stable (A, B, C, D) by the Boyd-Balakrishnan / Bruinsma-Steinbuch
-    Hamiltonian iteration.
+# ---------------------------------------------------------------------------------------------
+# The problem a certificate is checked against
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class VerificationSetup:
+    """The plant, profile, filter, grids, loop settings and plant sample a certificate is checked on.
 
-    Parameters
-    ----------
-    A : (n, n), B : (n, m), C : (p, n), D : (p, m)
-
-    Notes
-    -----
-    For gamma > sigma_max(D), gamma is below the norm iff the Hamiltonian
-    H(gamma) has an eigenvalue on the imaginary axis; the frequencies of those eigenvalues bound
-    the intervals where sigma_max(G(jw)) > gamma, and their midpoints give the next lower bound.
-    Returns inf if A is not Hurwitz.
+    Built from a spec by :meth:`from_spec`, so that the design and a later ``dea-ic verify`` check
+    the same things.
     """
-    n = A.shape[0]
-    if np.max(np.linalg.eigvals(A).real) >= 0:
-        return float("inf")
 
-    def sigma(w):
-        G = C @ np.linalg.solve(1j * w * np.eye(n) - A, B) + D
-        return float(np.linalg.svd(G, compute_uv=False)[0])
+    plant: Plant
+    profile: Profile
+    shaping: ShapingFilter
+    aug_grid: AugmentedPlant
+    aug_dense: AugmentedPlant
+    settings: LoopSettings
+    spec: Spec
+    samples: PlantSample | None = None
 
-    ev = np.linalg.eigvals(A)
-    cands = [0.0] + [abs(e) for e in ev] + [abs(e.imag) for e in ev]
-    g_lb = max([float(np.linalg.svd(D, compute_uv=False)[0])] + [sigma(w) for w in cands])
-    for _ in range(60):
-        g = (1.0 + 2.0 * rel_tol) * g_lb
-        R = g**2 * np.eye(D.shape[1]) - D.T @ D
-        Ri = np.linalg.inv(R)
-        Ah = A + B @ Ri @ D.T @ C
-        H = np.block([[Ah, B @ Ri @ B.T],
-                      [-C.T @ (np.eye(D.shape[0]) + D @ Ri @ D.T) @ C, -Ah.T]])
-        lam = np.linalg.eigvals(H)
-        scale = max(1.0, np.abs(lam).max())
-        wi = np.sort(np.abs(lam[np.abs(lam.real) < 1e-8 * scale].imag))
-        wi = np.unique(np.round(wi, 12))
-        if wi.size < 2:
-            return float(g)
-        mids = 0.5 * (wi[:-1] + wi[1:])
-        g_new = max(sigma(w) for w in mids)
-        if g_new <= g_lb * (1 + rel_tol):
-            return float(g)
-        g_lb = g_new
-    return float(g_lb)
+    @classmethod
+    def from_spec(cls, spec, plant: Plant, profile: Profile, shaping: ShapingFilter, y_grid_mm: np.ndarray,
+                  y_dense_mm: np.ndarray) -> VerificationSetup:
+        box = box_from_spec(spec)
+        samples = None
+        if box is not None:
+            u = spec.uncertainty
+            samples = sample_box(box, u.samples, u.max_vertices, u.seed)
+        return cls(plant, profile, shaping, build_augmented(plant, profile, shaping, y_grid_mm),
+                   build_augmented(plant, profile, shaping, y_dense_mm), LoopSettings.from_spec(spec), spec, samples)
 
 
-def verify_design(aug_grid: AugmentedPlant, aug_dense: AugmentedPlant, norm: Normalisation,
-                  P1: np.ndarray, P2: np.ndarray, Y: np.ndarray, K: np.ndarray, gamma: float,
-                  lam: float, W: np.ndarray) -> Verification:
-    """Run every check of the module docstring; ``K`` is the physical gain (n_m,)."""
+# ---------------------------------------------------------------------------------------------
+# Check functions (each usable on its own)
+# ---------------------------------------------------------------------------------------------
+def check_certified_gain(cert: Certificate) -> tuple[Check, np.ndarray]:
+    """The stored K against K = Y P1^-1 (32) from the stored decision variables."""
+    K32 = cert.K_from_decision_variables()
+    rel = float(np.linalg.norm(np.asarray(cert.K) - K32)) / max(float(np.linalg.norm(K32)), 1e-300)
+    return Check("K = Y P1^-1 (32), relative difference of the stored K", rel, "<=", K_CERTIFIED_REL_TOL,
+                 bool(rel <= K_CERTIFIED_REL_TOL)), K32
+
+
+def continuous_loop(plant: Plant, profile: Profile, shaping: ShapingFilter, K: np.ndarray, y_mm: np.ndarray):
+    """Frozen continuous closed loop (15) + (18): (poles (M, n_a), spectral abscissa (M,), H-inf f -> z (M,))."""
+    aug = build_augmented(plant, profile, shaping, y_mm)
+    A_cl, B_f, C_z, D_f = aug.closed_loop(np.asarray(K, dtype=float))
+    poles = np.linalg.eigvals(A_cl)
+    return poles, poles.real.max(axis=1), hinf_norm_batch(A_cl, B_f, C_z, D_f)
+
+
+def believed_displacement(truth: Plant, model: Plant, y_mm: np.ndarray, span_mm: tuple[float, float]):
+    """Where the nominal calibration puts a sampled plant: y_raw = Ce_model^-1(Ce_truth(y)) and the
+    gain d y_raw / d y = Ce'_truth(y) / Ce'_model(y_raw) (clamped to ``span_mm``)."""
+    ys = np.linspace(span_mm[0], span_mm[1], CAL_SCAN_POINTS)
+    c_model = model.Ce_nF(ys)
+    c_true = truth.Ce_nF(y_mm)
+    y_raw = np.interp(c_true, c_model, ys)
+    gain = truth.dCe_dy(y_mm) / model.dCe_dy(y_raw)
+    return y_raw, gain
+
+
+@dataclass(frozen=True)
+class LoopResult:
+    """Loop metrics of one plant over the dense grid (axis 0 = point)."""
+
+    sampled_decay: np.ndarray
+    sampled_hinf: np.ndarray
+    rig_decay: np.ndarray
+    rig_true_feedback_decay: np.ndarray | None
+    u_noise_rms: np.ndarray
+    sensing_error_rms: np.ndarray
+    sensing_noise_rms: np.ndarray
+
+
+def loop_metrics(setup: VerificationSetup, K: np.ndarray, y_mm: np.ndarray, truth: Plant | None = None,
+                 sensing_noise=None, diagnostics: bool = True) -> LoopResult:
+    """Sampled-data and rig loop metrics of ``K`` at ``y_mm`` for ``truth`` (default: the nominal plant).
+
+    The nominal plant stays the model of the observer and the calibration.  ``sensing_noise``
+    (:class:`~dea_ic_cli.sensing.linear.SensingNoise`) is measured on the nominal plant when not
+    given.  ``diagnostics`` adds the rig loop with true feedback (which tells the sensing's share).
+    """
+    from ..sensing.linear import measure_sensing_noise
+
+    s = setup
+    truth = s.plant if truth is None else truth
+    spec = s.spec
+    if sensing_noise is None:
+        sensing_noise = measure_sensing_noise(s.plant, np.linspace(y_mm.min(), y_mm.max(), SENSING_NOISE_POINTS),
+                                              spec.sensing, spec.rig, spec.simulation, spec.v_max_kV)
+    if truth is s.plant:
+        y_m, g_cal = y_mm, None
+    else:
+        span = (max(0.02, y_mm.min() - 2.0), y_mm.max() + 2.0)
+        y_m, g_cal = believed_displacement(truth, s.plant, y_mm, span)
+    lm = build_loop(truth, s.plant, s.profile, s.shaping, K, y_mm, s.settings, loop=SAMPLED)
+    sd, _ = decay_rates(lm)
+    sh = hinf_force_to_z(lm, stable=sd < 0)
+    lr = build_loop(truth, s.plant, s.profile, s.shaping, K, y_mm, s.settings, loop=RIG, y_model_mm=y_m,
+                    calibration_gain=g_cal)
+    rd, rr = decay_rates(lr)
+    noise_rms = sensing_noise.rms_at(y_m)
+    ln = loop_noise(lr, noise_rms, s.settings, stable=rr < 1.0, parts=diagnostics)
+    rt = None
+    if diagnostics:
+        lt = build_loop(truth, s.plant, s.profile, s.shaping, K, y_mm, s.settings, loop=RIG, y_model_mm=y_m,
+                        calibration_gain=g_cal, sensed=False)
+        rt, _ = decay_rates(lt)
+    return LoopResult(sd, sh, rd, rt, ln.u_rms_kV2, ln.sensing_error_rms_mm, noise_rms)
+
+
+def _worst(values: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Largest value (NaN counts as +inf: an unstable loop has no stationary noise) and where."""
+    v = np.where(np.isnan(values), np.inf, values)
+    k = int(np.argmax(v))
+    return float(v[k]), float(y[k])
+
+
+def loop_checks(res: LoopResult, y_mm: np.ndarray, decay_limit: float, lam: float, u_range: float,
+                suffix: str = "") -> list[Check]:
+    """The pass/fail checks of one plant's loop metrics (names end with ``suffix``)."""
+    out = []
+    v, w = _worst(res.sampled_decay, y_mm)
+    out.append(Check(f"sampled-data loop slowest decay ln|z|/T (1/s){suffix}", v, "<=", decay_limit,
+                     bool(v <= decay_limit), w))
+    v, w = _worst(res.sampled_hinf, y_mm)
+    out.append(Check(f"sampled-data loop l2 gain held f -> z{suffix}", v, "<=", lam, bool(v <= lam), w))
+    v, w = _worst(res.rig_decay, y_mm)
+    out.append(Check(f"self-sensed rig loop slowest decay ln|z|/T (1/s){suffix}", v, "<=", decay_limit,
+                     bool(v <= decay_limit), w))
+    v, w = _worst(res.u_noise_rms / u_range, y_mm)
+    out.append(Check(f"self-sensed rig loop noise RMS of u / actuation range{suffix}", v, "<=",
+                     NOISE_U_RMS_MAX_FRACTION, bool(v <= NOISE_U_RMS_MAX_FRACTION), w))
+    return out
+
+
+def _worst_norm_over_samples(systems: list, gamma: float, M: int) -> tuple[np.ndarray, np.ndarray]:
+    """H-infinity norms of S batches of M systems, screened: (values (S, M), exact mask (S, M)).
+
+    Every system gets the rigorous test ||G|| < gamma (:func:`~.norms.hinf_below_batch`) and a
+    lower bound; the exact norm (Hamiltonian iteration) is computed for the system with the
+    largest lower bound at each point and for every system that fails the test.  Values are
+    exact where ``exact``, lower bounds elsewhere (those systems passed the test at gamma).
+    """
+    from .norms import hinf_below_batch, hinf_lower_batch
+
+    S = len(systems)
+    lb = np.full((S, M), np.inf)
+    below = np.zeros((S, M), dtype=bool)
+    for j, (A, B, C, D, ok) in enumerate(systems):
+        if ok.any():
+            sub = (A[ok], B[ok], C[ok], D[ok])
+            lb[j, ok] = hinf_lower_batch(*sub)
+            below[j, ok] = hinf_below_batch(*sub, gamma)
+    exact = np.zeros((S, M), dtype=bool)
+    exact[np.argmax(lb, axis=0), np.arange(M)] = True
+    exact |= ~below
+    vals = lb.copy()
+    for j, (A, B, C, D, ok) in enumerate(systems):
+        idx = np.flatnonzero(exact[j] & ok)
+        if idx.size:
+            vals[j, idx] = hinf_norm_batch(A[idx], B[idx], C[idx], D[idx])
+    return vals, exact
+
+
+def _uncertain(setup: VerificationSetup, smp: PlantSample, K: np.ndarray, y: np.ndarray, lam: float,
+               decay_limit: float, u_range: float, noise, nominal_abscissa: float) -> tuple[list[Check], dict]:
+    """Checks over the plant sample ``smp`` and the arrays behind them."""
+    from .loop import bilinear_systems
+
+    S, M, nm = smp.size, y.size, len(UNCERTAIN_METRICS)
+    per = np.full((S, nm, M), np.nan)
+    bias = np.zeros(S)
+    cont_sys, samp_sys = [], []
+    span = (max(0.02, y.min() - 2.0), y.max() + 2.0)
+    for j in range(S):
+        truth = plant_at(setup.plant, smp.box, smp.values[j])
+        aug = build_augmented(truth, setup.profile, setup.shaping, y)
+        A_cl, B_f, C_z, D_f = aug.closed_loop(K)
+        alpha = np.linalg.eigvals(A_cl).real.max(axis=1)
+        cont_sys.append((A_cl, B_f, C_z, D_f, alpha < 0))
+        y_m, g_cal = believed_displacement(truth, setup.plant, y, span)
+        lm = build_loop(truth, setup.plant, setup.profile, setup.shaping, K, y, setup.settings, loop=SAMPLED)
+        sd, sr = decay_rates(lm)
+        samp_sys.append(bilinear_systems(lm, sr < 1.0))
+        lr = build_loop(truth, setup.plant, setup.profile, setup.shaping, K, y, setup.settings, loop=RIG,
+                        y_model_mm=y_m, calibration_gain=g_cal)
+        rd, rr = decay_rates(lr)
+        ln = loop_noise(lr, noise.rms_at(y_m), setup.settings, stable=rr < 1.0, parts=False)
+        per[j, 0], per[j, 2], per[j, 4], per[j, 5] = alpha, sd, rd, ln.u_rms_kV2 / u_range
+        bias[j] = float(np.abs(y_m - y).max())
+    per[:, 1], _ = _worst_norm_over_samples(cont_sys, lam, M)
+    per[:, 3], _ = _worst_norm_over_samples(samp_sys, lam, M)
+    per = np.where(np.isnan(per), np.inf, per)
+    worst_by_sample = per.max(axis=2)
+    worst_y = y[per.argmax(axis=2)]
+    limits = {"spectral_abscissa": 0.0, "hinf": lam, "sampled_decay": decay_limit, "sampled_hinf": lam,
+              "rig_decay": decay_limit, "u_noise_fraction": NOISE_U_RMS_MAX_FRACTION}
+    labels = {"spectral_abscissa": ("continuous closed-loop spectral abscissa (1/s)", "<"),
+              "hinf": ("continuous H-inf norm f -> z", "<="),
+              "sampled_decay": ("sampled-data loop slowest decay ln|z|/T (1/s)", "<="),
+              "sampled_hinf": ("sampled-data loop l2 gain held f -> z", "<="),
+              "rig_decay": ("self-sensed rig loop slowest decay ln|z|/T (1/s)", "<="),
+              "u_noise_fraction": ("self-sensed rig loop noise RMS of u / actuation range", "<=")}
+    checks, margins = [], []
+    for i, name in enumerate(UNCERTAIN_METRICS):
+        j = int(np.argmax(worst_by_sample[:, i]))
+        v, lim = float(worst_by_sample[j, i]), limits[name]
+        text, rel = labels[name]
+        ok = v < lim if rel == "<" else v <= lim
+        checks.append(Check(f"{text}, worst of {S} plant samples", v, rel, lim, bool(ok), float(worst_y[j, i])))
+        scale = abs(nominal_abscissa) if name == "spectral_abscissa" else abs(lim)
+        margins.append((lim - v) / max(float(scale), 1e-300))
+    binding = int(np.argmin(margins))
+    worst = int(np.argmax(worst_by_sample[:, binding]))
+    drivers = np.array([spearman(smp.values, worst_by_sample[:, i]) for i in range(nm)])
+    j_rig = int(np.argmax(worst_by_sample[:, UNCERTAIN_METRICS.index("rig_decay")]))
+    truth = plant_at(setup.plant, smp.box, smp.values[j_rig])
+    y_m, g_cal = believed_displacement(truth, setup.plant, y, span)
+    lt = build_loop(truth, setup.plant, setup.profile, setup.shaping, K, y, setup.settings, loop=RIG,
+                    y_model_mm=y_m, calibration_gain=g_cal, sensed=False)
+    rig_true = float(decay_rates(lt)[0].max())
+    arrays = dict(uncertain_parameter_names=smp.box.names, uncertain_samples=smp.values,
+                  uncertain_sample_kinds=smp.kinds, uncertain_metric_names=UNCERTAIN_METRICS,
+                  uncertain_worst_by_sample=worst_by_sample,
+                  uncertain_worst_y_by_sample=worst_y, uncertain_worst_dense=per.max(axis=0),
+                  uncertain_drivers=drivers, uncertain_calibration_bias_mm=bias, worst_sample=worst,
+                  uncertain_rig_true_feedback_decay=rig_true)
+    return checks, arrays
+
+
+# ---------------------------------------------------------------------------------------------
+def verify_design(setup: VerificationSetup, cert: Certificate, uncertainty: bool = True) -> Verification:
+    """Run every check of the module docstring on ``cert``; ``uncertainty=False`` skips the plant sample."""
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+    aug_grid, aug_dense = setup.aug_grid, setup.aug_dense
+    norm = cert.normalisation
     npg: NormalisedPlant = norm.apply(aug_grid)
     npd: NormalisedPlant = norm.apply(aug_dense)
+    P1, P2, Y, K = (np.asarray(a, dtype=float) for a in (cert.P1, cert.P2, cert.Y, cert.K))
+    lam, gamma, W = float(cert.lam), float(cert.gamma), np.asarray(cert.W, dtype=float)
     checks: list[Check] = []
 
     e_grid = np.linalg.eigvalsh(lmi24(npg, P1, P2, Y, lam**2)).max(axis=1)
@@ -142,20 +476,46 @@ def verify_design(aug_grid: AugmentedPlant, aug_dense: AugmentedPlant, norm: Nor
     checks.append(Check("P2 min eigenvalue (22)", p2, ">", 0.0, p2 > 0))
     l27 = float(np.linalg.eigvalsh(lmi27(P1, Y, gamma**2, W, npg)).min())
     checks.append(Check("LMI (27) min eigenvalue", l27, ">", 0.0, l27 > 0))
+    c32, K32 = check_certified_gain(cert)
+    checks.append(c32)
 
-    A_cl, B_f, C_z, D_f = aug_dense.closed_loop(K)
-    poles = np.linalg.eigvals(A_cl)
-    alpha = poles.real.max(axis=1)
+    yd = aug_dense.y_mm
+    poles, alpha, hinf = continuous_loop(setup.plant, setup.profile, setup.shaping, K, yd)
     k = int(np.argmax(alpha))
     checks.append(Check("closed-loop spectral abscissa, dense grid (1/s)", float(alpha[k]), "<", 0.0,
-                        bool(alpha[k] < 0), float(aug_dense.y_mm[k])))
-    hinf = np.array([hinf_norm(A_cl[j], B_f[j][:, None], C_z[j][None, :], np.array([[D_f[j]]]))
-                     for j in range(aug_dense.y_mm.size)])
+                        bool(alpha[k] < 0), float(yd[k])))
     k = int(np.argmax(hinf))
     checks.append(Check("frozen-point H-inf norm f -> z, dense grid", float(hinf[k]), "<=", lam,
-                        bool(hinf[k] <= lam), float(aug_dense.y_mm[k])))
-    K_tilde = norm.gain_to_normalised(K)
-    kw = float(np.linalg.norm(K_tilde @ W, 2))
+                        bool(hinf[k] <= lam), float(yd[k])))
+    kw = float(np.linalg.norm(norm.gain_to_normalised(K) @ W, 2))
     checks.append(Check("||K~ W|| (28)", kw, "<", gamma, kw < gamma))
+    timings["certificate"] = time.perf_counter() - t0
+
+    t1 = time.perf_counter()
+    decay_limit = DECAY_MARGIN_FRACTION * float(alpha.max())
+    u_range = setup.settings.u_range_kV2
+    from ..sensing.linear import measure_sensing_noise
+
+    spec = setup.spec
+    noise = measure_sensing_noise(setup.plant, np.linspace(yd.min(), yd.max(), SENSING_NOISE_POINTS),
+                                  spec.sensing, spec.rig, spec.simulation, spec.v_max_kV)
+    res = loop_metrics(setup, K, yd, sensing_noise=noise)
+    checks += loop_checks(res, yd, decay_limit, lam, u_range)
+    timings["loops"] = time.perf_counter() - t1
+
+    arrays: dict = {}
+    if uncertainty and setup.samples is not None:
+        t2 = time.perf_counter()
+        unc_checks, arrays = _uncertain(setup, setup.samples, K, yd, lam, decay_limit, u_range, noise,
+                                        float(alpha.max()))
+        checks += unc_checks
+        timings["uncertainty"] = time.perf_counter() - t2
+    timings["total"] = time.perf_counter() - t0
     passed = all(c.passed for c in checks)
-    return Verification(passed, tuple(checks), aug_dense.y_mm, e_dense, e_grid, alpha, hinf, poles)
+    return Verification(passed, tuple(checks), yd, e_dense, e_grid, alpha, hinf, poles, K_certified=K32,
+                        decay_limit_per_s=decay_limit, sampled_decay_dense=res.sampled_decay,
+                        sampled_hinf_dense=res.sampled_hinf, rig_decay_dense=res.rig_decay,
+                        rig_true_feedback_decay_dense=res.rig_true_feedback_decay,
+                        u_noise_rms_dense=res.u_noise_rms, sensing_error_rms_dense=res.sensing_error_rms,
+                        sensing_noise_rms_dense=res.sensing_noise_rms, u_range_kV2=u_range, timings_s=timings,
+                        **arrays)

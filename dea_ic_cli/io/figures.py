@@ -42,6 +42,8 @@ OTHER_COLORS = ("tab:green", "tab:purple", "tab:brown")
 TITLE_WRAP_CHARS = 160
 WARMUP_COLOR = "0.92"
 REGION_COLOR = "0.85"
+WORST_COLOR = "tab:purple"
+"""The worst-case plant sample of the uncertainty section, in every design figure."""
 POLE_IMAG_UNITS = "rad/s"
 """Imaginary parts of the poles (Verification.poles_dense declares '1/s (real part), rad/s (imaginary part)')."""
 
@@ -188,9 +190,11 @@ def design_figures(design: Design, spec_name: str, out_dir: str | Path) -> list[
 def _design_title(d: Design, spec_name: str, extra: str = "") -> str:
     """Spec name, status and K on the first line (+ ``extra``), then the advice and warnings, wrapped."""
     head = f"{spec_name}: {d.status}"
-    if d.K is not None:
-        units = d.K_element_units if len(d.K_element_units) == d.K.size else ("",) * d.K.size
-        head += ", K = [" + ", ".join(f"{k:.4g} {un}".rstrip() for k, un in zip(d.K, units)) + "]"
+    gain = d.K if d.K is not None else d.K_candidate
+    if gain is not None:
+        units = d.K_element_units if len(d.K_element_units) == gain.size else ("",) * gain.size
+        name = "K" if d.K is not None else "candidate gain (failed verification)"
+        head += f", {name} = [" + ", ".join(f"{k:.4g} {un}".rstrip() for k, un in zip(gain, units)) + "]"
     head += extra
     notes = ([f"advice: {d.advice}"] if d.advice else []) + [f"warning: {w}" for w in d.warnings]
     lines = [ln for note in notes for ln in textwrap.wrap(note, TITLE_WRAP_CHARS)]
@@ -220,6 +224,14 @@ def _statics_figure(d: Design, spec_name: str, path: Path) -> Path:
     _domain_lines(ax0, d, label=False)
     lo, hi = d.y_domain_mm
     inside = (y >= lo) & (y <= hi)
+    ws = d.worst_statics
+    if ws is not None:  # the worst-case plant sample of the uncertainty section, beside the nominal curves
+        ax0.plot(ws.y_mm, ws.f_eq_0V_N, color=WORST_COLOR, lw=1.0, ls=":")
+        ax0.plot(ws.y_mm, ws.f_eq_vmax_N, color=WORST_COLOR, lw=1.0, ls="-.")
+        wst = ws.equilibria_f0_stable.astype(bool)
+        ax0.plot(ws.equilibria_f0_y_mm[wst], np.zeros(wst.sum()), "d", color=WORST_COLOR, ms=5, zorder=6)
+        ax0.plot(ws.equilibria_f0_y_mm[~wst], np.zeros((~wst).sum()), "d", mfc="white", mec=WORST_COLOR, ms=5,
+                 zorder=6)
     ax0.set_ylim(*_limits([s.curve_f_eq_N[:, inside], [0.0]]))
     ax0.set_xlim(y[0], y[-1])
     handles, labels = ax0.get_legend_handles_labels()
@@ -229,6 +241,9 @@ def _statics_figure(d: Design, spec_name: str, path: Path) -> Path:
                 Line2D([], [], color="0.4", ls=":")]
     labels += ["stable equilibrium (f = 0)", "unstable equilibrium (f = 0)", "open-loop unstable (0 kV)",
                f"open-loop unstable ({s.v_max_kV:g} kV)", "design domain"]
+    if ws is not None:
+        handles += [Line2D([], [], color=WORST_COLOR, ls=":"), Line2D([], [], ls="", marker="d", color=WORST_COLOR)]
+        labels += [f"worst-case plant sample, 0 / {s.v_max_kV:g} kV", "its equilibria (f = 0)"]
     ax0.legend(handles, labels, fontsize=8, ncol=2, loc="lower left")
     ax0.set_title("Static characteristics f_eq(y, v) (Fig. 2(d))")
     ax0.set_xlabel(ylab)
@@ -249,6 +264,16 @@ def _statics_figure(d: Design, spec_name: str, path: Path) -> Path:
         for k, f in enumerate((r.f_N.min(), r.f_N.max())):
             ax1.axhline(f, color="tab:green", lw=0.9, ls=(0, (4, 3)),
                         label="force range of the experiment" if k == 0 else None)
+    if ws is not None:
+        ax1.plot(ws.y_mm, ws.f_eq_0V_N, color=WORST_COLOR, lw=1.0, ls=":", label="worst-case plant sample at 0 kV")
+        ax1.plot(ws.y_mm, ws.f_eq_vmax_N, color=WORST_COLOR, lw=1.0, ls="-.",
+                 label=f"worst-case plant sample at {s.v_max_kV:g} kV")
+        wr = ws.region
+        if wr is not None:
+            out_w = ~wr.inside.astype(bool) & np.isfinite(wr.y_star_mm)
+            if out_w.any():
+                ax1.plot(wr.y_star_mm[out_w], wr.f_N[out_w], "+", color=WORST_COLOR, ms=5,
+                         label="outside the worst-case plant's region")
     if s.reachable_mm is not None:  # a bar along the bottom: the y-interval, not a force region
         ax1.axvspan(*s.reachable_mm, ymin=0.0, ymax=0.03, color="tab:orange", alpha=0.7, lw=0,
                     label="reachable static equilibria")
@@ -259,7 +284,10 @@ def _statics_figure(d: Design, spec_name: str, path: Path) -> Path:
         ax1.set_ylim(*_limits([s.profile_f_N[inside], [0.0]], pad=0.25))
     ax1.set_xlim(max(y[0], lo - 0.5), min(y[-1], hi + 0.5))
     ax1.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    ax1.set_title("Achievable region and desired profile (Fig. 3)")
+    title = "Achievable region and desired profile (Fig. 3)"
+    if ws is not None:
+        title += "\nworst-case plant: " + d.worst_plant_label
+    ax1.set_title(title, fontsize=9 if ws is not None else None)
     ax1.set_xlabel(ylab)
     ax1.set_ylabel(_label("external force f", units_of(Statics, "profile_f_N")))
     ax1.grid(alpha=0.3)
@@ -282,12 +310,34 @@ def _capacitance_figure(d: Design, spec_name: str, path: Path) -> Path:
     return _save(fig, path)
 
 
+def _worst_curve(v: Verification, metric: str) -> np.ndarray | None:
+    """Worst value over the plant samples per dense point for ``metric`` (None without uncertainty)."""
+    if v.uncertain_worst_dense is None or v.uncertain_metric_names is None or metric not in v.uncertain_metric_names:
+        return None
+    return np.asarray(v.uncertain_worst_dense)[list(v.uncertain_metric_names).index(metric)]
+
+
+def _finite(x) -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    return np.where(np.isfinite(x), x, np.nan)
+
+
+def _check_limit(v: Verification, prefix: str) -> float | None:
+    """The limit of the first check whose name starts with ``prefix``."""
+    return next((c.limit for c in v.checks if c.name.startswith(prefix)), None)
+
+
 def _verification_figure(d: Design, v: Verification, spec_name: str, path: Path) -> Path:
     yd = v.y_dense_mm
     ylab = _label("displacement y", units_of(Verification, "y_dense_mm"))
-    fig, axs = plt.subplots(2, 2, figsize=(12, 8), layout="constrained")
+    fig, axs = plt.subplots(2, 3, figsize=(17, 8.5), layout="constrained")
     verdict = "passed" if v.passed else "FAILED"
-    fig.suptitle(_design_title(d, spec_name, f"; verification {verdict}"), fontsize=10)
+    extra = f"; verification {verdict}"
+    if v.uncertain_samples is not None:
+        extra += (f"; dashed purple: worst of {v.uncertain_samples.shape[0]} plant samples (verified on samples, not "
+                  f"proven for the box)")
+    fig.suptitle(_design_title(d, spec_name, extra), fontsize=10)
+    worst = dict(color=WORST_COLOR, lw=1.0, ls="--")
 
     ax = axs[0, 0]
     ax.plot(yd, v.lmi24_max_eig_dense, color="tab:blue", lw=1.4, label=f"dense grid ({yd.size} points)")
@@ -297,13 +347,46 @@ def _verification_figure(d: Design, v: Verification, spec_name: str, path: Path)
     ax.set_xlabel(ylab)
     ax.set_ylabel(_label("max eig (24)", units_of(Verification, "lmi24_max_eig_dense")))
 
-    ax = axs[0, 1]
-    ax.plot(yd, v.hinf_dense, color="tab:blue", lw=1.4, label="frozen-point ||T_fz||_inf")
+    ax = axs[0, 1]  # l2 gains: continuous and sampled-data, nominal and worst plant sample
+    curves = [v.hinf_dense]
+    ax.plot(yd, v.hinf_dense, color="tab:blue", lw=1.4, label="continuous, frozen")
+    if v.sampled_hinf_dense is not None:
+        ax.plot(yd, _finite(v.sampled_hinf_dense), color="tab:green", lw=1.2, label="sampled-data (held f)")
+        curves.append(_finite(v.sampled_hinf_dense))
+    for metric, lab, ls in (("hinf", "continuous, worst plant sample", "--"),
+                            ("sampled_hinf", "sampled-data, worst plant sample", ":")):
+        w = _worst_curve(v, metric)
+        if w is not None:
+            ax.plot(yd, _finite(w), label=lab, **(worst | dict(ls=ls)))
+            curves.append(_finite(w))
     ax.axhline(d.lam, color="tab:red", lw=1.2, ls="--", label=f"lambda = {d.lam:g}")
-    ax.set_ylim(0.0, 1.15 * max(d.lam, float(np.nanmax(v.hinf_dense))))
-    ax.set_title("Frozen-point H-infinity norm f -> z")
+    top = max(d.lam, float(np.nanmax(np.concatenate([np.ravel(c) for c in curves]))))
+    ax.set_ylim(0.0, 1.15 * top)
+    ax.set_title("l2 gain f -> z (H-infinity norm)")
     ax.set_xlabel(ylab)
-    ax.set_ylabel(_label("H-inf norm", units_of(Verification, "hinf_dense")))
+    ax.set_ylabel(_label("gain", units_of(Verification, "hinf_dense")))
+
+    ax = axs[0, 2]  # decay rate of the slowest mode: continuous, sampled-data, rig
+    ax.plot(yd, v.spectral_abscissa_dense, color="tab:blue", lw=1.4, label="continuous: max Re(pole)")
+    if v.sampled_decay_dense is not None and v.rig_decay_dense is not None:
+        ax.plot(yd, v.sampled_decay_dense, color="tab:green", lw=1.2, label="sampled-data: ln|z|/T")
+        ax.plot(yd, v.rig_decay_dense, color="tab:orange", lw=1.2, label="self-sensed rig: ln|z|/T")
+        if v.rig_true_feedback_decay_dense is not None:
+            ax.plot(yd, v.rig_true_feedback_decay_dense, color="tab:orange", lw=0.9, ls=":",
+                    label="rig fed the true y (diagnosis)")
+        if np.isfinite(v.decay_limit_per_s):
+            ax.axhline(v.decay_limit_per_s, color="tab:red", lw=1.2, ls="--",
+                       label=f"limit {v.decay_limit_per_s:.3g} 1/s")
+    for metric, lab, ls in (("sampled_decay", "sampled-data, worst plant sample", "--"),
+                            ("rig_decay", "rig, worst plant sample", ":")):
+        w = _worst_curve(v, metric)
+        if w is not None:
+            ax.plot(yd, w, label=lab, **(worst | dict(ls=ls)))
+    ax.axhline(0.0, color="k", lw=0.9)
+    ax.set_ylim(*_limits([ln.get_ydata() for ln in ax.get_lines()] + [[0.0]], pad=0.1))
+    ax.set_title("Decay rate of the slowest mode (continuous equivalent)")
+    ax.set_xlabel(ylab)
+    ax.set_ylabel(_label("decay rate", units_of(Verification, "spectral_abscissa_dense")))
 
     ax = axs[1, 0]
     re = v.poles_dense.real
@@ -314,20 +397,39 @@ def _verification_figure(d: Design, v: Verification, spec_name: str, path: Path)
     ax.set_yscale("symlog", linthresh=1.0)
     ax.axhline(0.0, color="k", lw=0.9)
     fig.colorbar(sc, ax=ax, label=_label("|imaginary part|", POLE_IMAG_UNITS))
-    ax.set_title(f"Frozen closed-loop poles (15), (18): real parts ({re.shape[1]} per point)")
+    ax.set_title(f"Frozen continuous closed-loop poles (15), (18) ({re.shape[1]} per point)")
     ax.set_xlabel(ylab)
     ax.set_ylabel(_label("Re(pole)", units_of(Verification, "spectral_abscissa_dense")))
 
-    ax = axs[1, 1]
-    ax.plot(yd, v.spectral_abscissa_dense, color="tab:blue", lw=1.4, label="max Re(pole)")
-    ax.axhline(0.0, color="k", lw=0.9, label="limit (< 0)")
-    ax.set_title("Spectral abscissa of the frozen closed loop")
+    ax = axs[1, 1]  # the noise check
+    if v.u_noise_rms_dense is not None:
+        ax.plot(yd, _finite(v.u_noise_rms_dense) / v.u_range_kV2, color="tab:orange", lw=1.4,
+                label="rig: noise RMS of u / actuation range")
+        w = _worst_curve(v, "u_noise_fraction")
+        if w is not None:
+            ax.plot(yd, _finite(w), label="worst plant sample", **worst)
+        lim = _check_limit(v, "self-sensed rig loop noise")
+        if lim is not None:
+            ax.axhline(lim, color="tab:red", lw=1.2, ls="--", label=f"limit {lim:g}")
+        ax.set_ylim(bottom=0.0)
+    ax.set_title("Measurement noise through the loop: u")
     ax.set_xlabel(ylab)
-    ax.set_ylabel(_label("spectral abscissa", units_of(Verification, "spectral_abscissa_dense")))
+    ax.set_ylabel("RMS of u / range [-]")
+
+    ax = axs[1, 2]
+    if v.sensing_noise_rms_dense is not None and v.sensing_error_rms_dense is not None:
+        ax.plot(yd, v.sensing_noise_rms_dense * 1e3, color="tab:blue", lw=1.2,
+                label="y_raw noise, static actuator (measured)")
+        ax.plot(yd, _finite(v.sensing_error_rms_dense) * 1e3, color="tab:orange", lw=1.2,
+                label="y_hat - y in the rig loop (predicted)")
+        ax.set_ylim(bottom=0.0)
+    ax.set_title("Self-sensing: noise and loop error")
+    ax.set_xlabel(ylab)
+    ax.set_ylabel("RMS [um]")
     for ax in axs.ravel():
         ax.grid(alpha=0.3)
-        if ax is not axs[1, 0]:
-            ax.legend(fontsize=8, loc="best")
+        if ax is not axs[1, 0] and ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7.5, loc="best")
     return _save(fig, path)
 
 

@@ -1,0 +1,706 @@
+"""The loop that runs: a linear, sampled-data model of the controller as the emulation executes it.
+
+The continuous-time certificate (24) speaks of u = -K x_m acting instantly on the plant (15).
+The emulated experiment (``dea_ic_cli/sim/kernel.py``) instead runs the controller at the control
+rate with a zero-order hold and a computation delay, drives the DEA through an amplifier with a
+finite bandwidth and, in the rig, feeds it the self-sensed displacement while Linear Actuator 2
+presses on the DEA through the load cell under its own force loop.  This module writes those
+loops, frozen at a displacement y like the continuous checks, as linear discrete-time systems,
+from the same spec keys and in the same order of operations as the kernel.
+
+Two loops are built (``build_loop``):
+
+``sampled`` (check "sampled-data loop")
+    the controller reads the true y and dy/dt, the force f on the DEA is an exogenous input that
+    the controller also measures exactly (the emulation's ideal mode), plus the amplifier.
+``rig`` (check "self-sensed rig loop")
+    the loop of the emulation's rig mode: self-sensing chain and observer (or derivative filter)
+    in the feedback, the actuator tip [s, ds/dt] pushing through the load-cell spring-damper, the
+    force PID with reference feed-forward at the force-loop rate, the load cell sampled there and
+    held; the exogenous input is the reference force f_ref.
+
+Schedule of one acquisition tick k (T = 1 / simulation.acquisition_rate_hz), in the kernel's order:
+
+1. self-sensing (rig): the RLS estimate tracks Ce(y) as the first-order low-pass of
+   :mod:`dea_ic_cli.sensing.linear` (pole = sensing.forgetting, latency n_lat ticks), mapped to y_raw
+   by the calibration inverse (gain Ce'_true(y) / Ce'_cal(y_raw)); then the model-based observer
+   (forward Euler at T of the *model* plant frozen at the believed y, driven by the applied u and
+   the held load-cell force, corrected by y_raw with the emulation's gains) or the low-pass and
+   filtered derivative (``sensing.velocity_estimator: derivative``);
+2. force loop (rig, every force_div ticks): load cell sampled (+ noise) and held; PID
+   F_m = f_ref + kp e + I + kd de/Tf, I += ki Tf e (the integration band is taken as always
+   active: small deviations);
+3. interaction controller (every ctrl_div ticks): e_i (11) from the measured y, the profile and
+   the measured force; u = -K x_m (18); x_s += Tc e_i (12) (forward Euler, as the kernel; the
+   back-calculation anti-windup is inactive in a linear model); the msd profile states (10) by
+   their exact ZOH discretisation at Tc; the computed u enters a delay line of
+   simulation.control_delay_samples control periods and the value leaving it is applied and held;
+4. plant over [t_k, t_k+1): the amplifier as the rig models it, a first-order lag at
+   rig.amplifier_bandwidth_hz on the voltage over simulation.plant_substeps substeps whose mean
+   over the tick drives the mechanics (the kernel feeds the mean of v^2 to its RK4 step); the
+   frozen plant A(y), B_f, B_u(y) of (3)-(7) (with the actuator and load cell in the rig) by the
+   exact ZOH discretisation at T.
+
+Linearisation of u = v^2: the lag acts on v, and for small deviations d(v^2) = 2 v dv, so the
+lagged u obeys the same first-order lag whatever the operating voltage (not valid near v = 0,
+where the square root is singular).  Exogenous forces are held constant over each control period
+(ZOH at the control rate).  Not modelled: the probe (an offset of u and a 1 kHz ripple that the
+mechanics filter), saturation, the amplifier's current limit and the motor force limit.
+
+The loop is periodic with the period L = lcm(ctrl_div, force_div) ticks (1 ms with the defaults);
+it is lifted over L: one state transition A per period, one force input and one output row per
+control sample inside it.  The lifted system has the stability and the l2 gain of the periodic
+loop.  State at the start of a period:
+
+    [x1 x2 x3 | s s' | a | u_h | q_1..q_d | x_s | x_i | f_m F_m I e_prev | L_1..L_nlat | r | o]
+
+(s s' and f_m.. only in the rig; o = [y_o, v_o, x3_o] for the observer, [y_lp, v_f] for the
+derivative filter).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+
+from ..model.augmented import build_augmented
+from ..model.plant import Plant
+from ..model.profiles import Profile
+from ..model.shaping import ShapingFilter
+from ..sensing.linear import rls_latency_samples
+from ..sensing.selfsensing import design_bandpass
+
+SAMPLED, RIG = "sampled", "rig"
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    """The implementation numbers of the loop, each read from the spec key the emulation uses.
+
+    Attributes
+    ----------
+    acquisition_rate_hz, control_rate_hz, force_loop_rate_hz : float
+        simulation.*
+    control_delay_samples : int
+        simulation.control_delay_samples (control periods).
+    plant_substeps : int
+        simulation.plant_substeps (amplifier substeps per acquisition tick).
+    amplifier_bandwidth_hz : float
+        rig.amplifier_bandwidth_hz.
+    forgetting : float
+        sensing.forgetting (pole of the RLS tracking model).
+    rls_latency_samples : int
+        From the band-pass (sensing.bandpass_*) and sensing.probe_frequency_hz.
+    velocity_estimator : {'observer', 'derivative'}
+    observer_hz, observer_damping : float
+        sensing.observer_hz and the emulation's observer damping ratio.
+    y_filter_hz, velocity_filter_hz : float
+        sensing.* (derivative estimator).
+    actuator_mass_kg, actuator_damping_N_s_per_mm, load_cell_stiffness_N_per_mm : float
+        rig.* in the kernel's units.
+    load_cell_damping_ratio : float
+        The emulation's contact damping ratio.
+    force_kp, force_ki_per_s, force_kd_s : float
+        rig.* (force PID).
+    load_cell_noise_N : float
+        rig.load_cell_noise_mN in N.
+    u_range_kV2 : float
+        Width of the rig's actuation range [V_p^2, (v_max - V_p)^2] of u.
+    """
+
+    acquisition_rate_hz: float
+    control_rate_hz: float
+    force_loop_rate_hz: float
+    control_delay_samples: int
+    plant_substeps: int
+    amplifier_bandwidth_hz: float
+    forgetting: float
+    rls_latency_samples: int
+    velocity_estimator: str
+    observer_hz: float
+    observer_damping: float
+    y_filter_hz: float
+    velocity_filter_hz: float
+    actuator_mass_kg: float
+    actuator_damping_N_s_per_mm: float
+    load_cell_stiffness_N_per_mm: float
+    load_cell_damping_ratio: float
+    force_kp: float
+    force_ki_per_s: float
+    force_kd_s: float
+    load_cell_noise_N: float
+    u_range_kV2: float
+
+    @classmethod
+    def from_spec(cls, spec) -> LoopSettings:
+        # the constants the emulation's observer and contact use (one home, in the runner)
+        from ..sim.runner import LOAD_CELL_DAMPING_RATIO, OBSERVER_DAMPING
+
+        sim, sn, rig = spec.simulation, spec.sensing, spec.rig
+        bp = design_bandpass(sn.bandpass_low_hz, sn.bandpass_high_hz, sim.acquisition_rate_hz)
+        V_h = min(sn.probe_amplitude_V * 1e-3, 0.5 * spec.v_max_kV)  # the rig's probe headroom
+        return cls(
+            acquisition_rate_hz=float(sim.acquisition_rate_hz), control_rate_hz=float(sim.control_rate_hz),
+            force_loop_rate_hz=float(sim.force_loop_rate_hz), control_delay_samples=int(sim.control_delay_samples),
+            plant_substeps=int(sim.plant_substeps), amplifier_bandwidth_hz=float(rig.amplifier_bandwidth_hz),
+            forgetting=float(sn.forgetting),
+            rls_latency_samples=rls_latency_samples(bp, sn.probe_frequency_hz, sim.acquisition_rate_hz),
+            velocity_estimator=sn.velocity_estimator, observer_hz=float(sn.observer_hz),
+            observer_damping=float(OBSERVER_DAMPING), y_filter_hz=float(sn.y_filter_hz),
+            velocity_filter_hz=float(sn.velocity_filter_hz),
+            actuator_mass_kg=float(rig.actuator_mass_g) * 1e-3,
+            actuator_damping_N_s_per_mm=float(rig.actuator_damping_N_s_per_m) * 1e-3,
+            load_cell_stiffness_N_per_mm=float(rig.load_cell_stiffness_N_per_mm),
+            load_cell_damping_ratio=float(LOAD_CELL_DAMPING_RATIO),
+            force_kp=float(rig.force_kp), force_ki_per_s=float(rig.force_ki_per_s), force_kd_s=float(rig.force_kd_s),
+            load_cell_noise_N=float(rig.load_cell_noise_mN) * 1e-3,
+            u_range_kV2=float((spec.v_max_kV - V_h) ** 2 - V_h**2),
+        )
+
+    @property
+    def T_s(self) -> float:
+        """Acquisition period."""
+        return 1.0 / self.acquisition_rate_hz
+
+    @property
+    def ctrl_div(self) -> int:
+        return int(round(self.acquisition_rate_hz / self.control_rate_hz))
+
+    @property
+    def force_div(self) -> int:
+        return int(round(self.acquisition_rate_hz / self.force_loop_rate_hz))
+
+    @property
+    def Tc_s(self) -> float:
+        """Control period."""
+        return self.T_s * self.ctrl_div
+
+    @property
+    def observer_gains(self) -> tuple[float, float]:
+        """(l1 (1/s), l2 (1/s^2)) of the observer: error poles s^2 + 2 zeta w_o s + w_o^2."""
+        w_o = 2.0 * math.pi * self.observer_hz
+        return 2.0 * self.observer_damping * w_o, w_o**2
+
+    def period_ticks(self, loop: str) -> int:
+        """Ticks of the lifted period: ctrl_div for the sampled loop, lcm(ctrl_div, force_div) in the rig."""
+        return self.ctrl_div if loop == SAMPLED else math.lcm(self.ctrl_div, self.force_div)
+
+
+@dataclass(frozen=True)
+class LoopModel:
+    """A loop lifted over its period, axis 0 = frozen point.
+
+    Attributes
+    ----------
+    loop : {'sampled', 'rig'}
+    A : (M, n, n)
+        State transition over one period.
+    B : (M, n, n_in)
+        Inputs over the period, columns ``f`` (one force per control period, N), ``w_rls`` (one
+        noise sample per acquisition tick entering the RLS estimate, mm) and ``w_cell`` (one
+        load-cell noise sample per force-loop tick, N); see ``inputs``.
+    C_z, D_z : (M, n_c, n), (M, n_c, n_in)
+        Performance output z (N) of the shaping filter (12) at each control sample of the period,
+        from the true displacement and the force on the DEA.
+    C_u, D_u : (M, n_c, n), (M, n_c, n_in)
+        Applied u (kV^2) after each control sample.
+    C_e, D_e : (M, n_c, n), (M, n_c, n_in)
+        Self-sensing error y_hat - y (mm) seen by each control sample (zero in the sampled loop).
+    period_s : float
+        Lifted period (control period times n_c).
+    inputs : dict name -> slice
+        Column groups of B.
+    names : tuple of str
+        State names.
+    """
+
+    loop: str
+    A: np.ndarray
+    B: np.ndarray
+    C_z: np.ndarray
+    D_z: np.ndarray
+    C_u: np.ndarray
+    D_u: np.ndarray
+    C_e: np.ndarray
+    D_e: np.ndarray
+    period_s: float
+    inputs: dict
+    names: tuple[str, ...]
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[1]
+
+    def force_channel(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B_f, C_z, D_zf): the lifted system from the forces to z (for the l2 gain)."""
+        f = self.inputs["f"]
+        return self.A, self.B[:, :, f], self.C_z, self.D_z[:, :, f]
+
+
+EXPM_TAYLOR_ORDER = 18
+"""Terms of the Taylor series of the batched matrix exponential after scaling to norm <= 1/2:
+the truncation error is below 0.5^19 / 19! ~ 2e-23, far under double precision."""
+
+
+def expm_batch(X: np.ndarray) -> np.ndarray:
+    """exp(X) for a batch (M, n, n) by scaling and squaring of a Taylor series (one scaling for the
+    batch: the largest 1-norm is brought below 1/2)."""
+    nrm = float(np.abs(X).sum(axis=1).max()) if X.size else 0.0
+    s = max(0, int(math.ceil(math.log2(nrm / 0.5)))) if nrm > 0.5 else 0
+    Y = X / 2.0**s
+    n = X.shape[-1]
+    E = np.broadcast_to(np.eye(n), X.shape).copy()
+    for k in range(EXPM_TAYLOR_ORDER, 0, -1):  # Horner: I + Y/1 (I + Y/2 (I + ...))
+        E = np.eye(n) + (Y @ E) / k
+    for _ in range(s):
+        E = E @ E
+    return E
+
+
+def _zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact ZOH of x' = A x + B w over h for batches A (M, n, n), B (M, n, m)."""
+    M, n, _ = A.shape
+    m = B.shape[2]
+    big = np.zeros((M, n + m, n + m))
+    big[:, :n, :n] = A * h
+    big[:, :n, n:] = B * h
+    E = expm_batch(big)
+    return E[:, :n, :n], E[:, :n, n:]
+
+
+class _Program:
+    """Affine state maps s -> F s + G v composed tick by tick; updates rewrite a few rows at once."""
+
+    def __init__(self, M: int, n: int, m: int):
+        self.M, self.n, self.m = M, n, m
+        self.F = np.broadcast_to(np.eye(n), (M, n, n)).copy()
+        self.G = np.zeros((M, n, m))
+
+    def rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """Fresh coefficient arrays (state (M, n), input (M, m)) for one new row."""
+        return np.zeros((self.M, self.n)), np.zeros((self.M, self.m))
+
+    def update(self, new_rows: dict) -> None:
+        """Simultaneous update: state[r] <- a . state + b . v for every r -> (a, b), evaluated on the
+        state before the update."""
+        idx = list(new_rows)
+        a = np.stack([new_rows[r][0] for r in idx], axis=1)  # (M, R, n)
+        b = np.stack([new_rows[r][1] for r in idx], axis=1)  # (M, R, m)
+        F_new = a @ self.F
+        G_new = a @ self.G + b
+        self.F[:, idx, :] = F_new
+        self.G[:, idx, :] = G_new
+
+    def output(self, c: np.ndarray, d: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """A linear function c . state (+ d . v) of the current state, in terms of (s_0, v)."""
+        C = np.einsum("mn,mnk->mk", c, self.F)
+        D = np.einsum("mn,mnk->mk", c, self.G) + (0.0 if d is None else d)
+        return C, D
+
+
+def build_loop(truth: Plant, model: Plant, profile: Profile, shaping: ShapingFilter, K: np.ndarray,
+               y_mm: np.ndarray, settings: LoopSettings, loop: str = SAMPLED, amplifier: bool = True,
+               y_model_mm: np.ndarray | None = None, calibration_gain: np.ndarray | None = None,
+               sensed: bool = True) -> LoopModel:
+    """The lifted loop of the module notes at the frozen points ``y_mm``.
+
+    Parameters
+    ----------
+    truth : Plant
+        The plant the loop acts on, frozen at ``y_mm`` (A(y), B_f, B_u(y) of (3)-(7)).
+    model : Plant
+        The plant the observer runs (the design's nominal plant).
+    profile, shaping : the desired behaviour (8) and the filter (12) of the design.
+    K : (n_m,)
+        Physical gain of (18).
+    y_mm : (M,)
+        True displacement of each frozen point.
+    settings : LoopSettings
+    loop : {'sampled', 'rig'}
+    amplifier : bool
+        Include the amplifier lag (always in the rig; False is the emulation's ideal mode).
+    y_model_mm : (M,), optional
+        Where the controller and observer believe the actuator is (the calibrated y_raw; default
+        ``y_mm``); their frozen matrices (observer plant, k*(y) of (9)) are taken there.
+    calibration_gain : (M,), optional
+        d y_raw / d y = Ce'_true(y) / Ce'_cal(y_raw) (default 1).
+    sensed : bool
+        Rig only: False feeds the controller the true y and dy/dt (the sensing chain still runs but
+        is not read), which tells the sensing's share of a failure from the rest of the rig's.
+    """
+    y = np.atleast_1d(np.asarray(y_mm, dtype=float))
+    M = y.size
+    ym = y if y_model_mm is None else np.atleast_1d(np.asarray(y_model_mm, dtype=float))
+    g_cal = np.ones(M) if calibration_gain is None else np.asarray(calibration_gain, dtype=float)
+    K = np.asarray(K, dtype=float).ravel()
+    st = settings
+    rig = loop == RIG
+    amplifier = amplifier or rig
+    T, Tc, nc, nf, d = st.T_s, st.Tc_s, st.ctrl_div, st.force_div, st.control_delay_samples
+    L = st.period_ticks(loop)
+    n_ctrl = L // nc
+    n_force = L // nf if rig else 0
+    n_i = profile.n_i
+    n_lat = st.rls_latency_samples
+    est = st.velocity_estimator
+
+    # -- state layout -----------------------------------------------------------------------------
+    blocks = [("x", 3), ("act", 2 if rig else 0), ("a", 1 if amplifier else 0), ("u_h", 1), ("q", d),
+              ("x_s", 1), ("x_i", n_i), ("fl", 4 if rig else 0), ("L", n_lat if rig else 0), ("r", 1 if rig else 0),
+              ("o", (3 if est == "observer" else 2) if rig else 0)]
+    ix, k0 = {}, 0
+    for name, size in blocks:
+        ix[name] = np.arange(k0, k0 + size)
+        k0 += size
+    n = k0
+    inputs = {"f": slice(0, n_ctrl), "w_rls": slice(n_ctrl, n_ctrl + (L if rig else 0))}
+    inputs["w_cell"] = slice(inputs["w_rls"].stop, inputs["w_rls"].stop + n_force)
+    m = inputs["w_cell"].stop
+    x1, x2, x3 = ix["x"]
+    i_u, i_s = ix["u_h"][0], ix["x_s"][0]
+    eye = np.eye(n)
+
+    def e(i):
+        return np.broadcast_to(eye[i], (M, n)).copy()
+
+    prog = _Program(M, n, m)
+
+    # -- mechanics over one tick ----------------------------------------------------------------------
+    A_t = truth.A(y)
+    Bu_t = truth.B_u(y)
+    if rig:
+        kc, ma, ca = st.load_cell_stiffness_N_per_mm, st.actuator_mass_kg, st.actuator_damping_N_s_per_mm
+        m_r = ma * truth.m_kg / (ma + truth.m_kg)
+        cc = 2.0 * st.load_cell_damping_ratio * math.sqrt(kc * 1e3 * m_r) * 1e-3  # N s/mm, as the emulation
+        acc = truth.acc_mm_per_s2_per_N
+        Am = np.zeros((M, 5, 5))
+        Am[:, :3, :3] = A_t
+        # f_dea = kc (y - s) + cc (y' - s'): on the DEA -acc f_dea, on the tip +1000 f_dea / m_a
+        fd = np.array([kc, cc, 0.0, -kc, -cc])
+        Am[:, 1, :] -= acc * fd
+        Am[:, 3, 4] = 1.0
+        Am[:, 4, :] += 1e3 / ma * fd
+        Am[:, 4, 4] -= 1e3 / ma * ca
+        Bm = np.zeros((M, 5, 2))
+        Bm[:, :3, 0] = Bu_t
+        Bm[:, 4, 1] = -1e3 / ma  # motor force F_m
+        mech = np.concatenate([ix["x"], ix["act"]])
+        f_dea_row = np.zeros(n)
+        f_dea_row[mech] = fd
+    else:
+        Am = A_t
+        Bm = np.stack([Bu_t, np.broadcast_to(truth.B_f, (M, 3))], axis=2)  # inputs u, f
+        mech = ix["x"]
+    Phi, Gam = _zoh(Am, Bm, T)
+    if amplifier:
+        i_a = ix["a"][0]
+        h = T / st.plant_substeps
+        e_h = math.exp(-2.0 * math.pi * st.amplifier_bandwidth_hz * h)
+        e_T = e_h**st.plant_substeps
+        c_m = (1.0 + e_h) * (1.0 - e_T) / (2.0 * st.plant_substeps * (1.0 - e_h))  # weight of a in the tick mean
+
+    def plant_tick(cp: int) -> None:
+        rows = {}
+        for j, r in enumerate(mech):
+            a, b = prog.rows()
+            a[:, mech] = Phi[:, j, :]
+            if amplifier:  # u_m = c_m a + (1 - c_m) u_h
+                a[:, i_a] += Gam[:, j, 0] * c_m
+                a[:, i_u] += Gam[:, j, 0] * (1.0 - c_m)
+            else:
+                a[:, i_u] += Gam[:, j, 0]
+            if rig:
+                a[:, ix["fl"][1]] += Gam[:, j, 1]  # F_m held
+            else:
+                b[:, inputs["f"].start + cp] = Gam[:, j, 1]
+            rows[r] = (a, b)
+        if amplifier:
+            a, b = prog.rows()
+            a[:, i_a] = e_T
+            a[:, i_u] = 1.0 - e_T
+            rows[i_a] = (a, b)
+        prog.update(rows)
+
+    # -- self-sensing and estimator (rig), one tick ---------------------------------------------------
+    if rig:
+        lam = st.forgetting
+        iL, i_r, io = ix["L"], ix["r"][0], ix["o"]
+        i_fm, i_Fm, i_I, i_ep = ix["fl"]
+        if est == "observer":
+            l1, l2 = st.observer_gains
+            am = model.A(ym)
+            b21m = model.b21(ym)
+            acc_m = model.acc_mm_per_s2_per_N
+            c_yhat, c_vhat = e(io[0]), e(io[1])
+        else:
+            a_y = math.exp(-2.0 * math.pi * st.y_filter_hz * T)
+            w_v = 2.0 * math.pi * st.velocity_filter_hz
+            a_v = math.exp(-w_v * T)
+            c_yhat = e(io[0])
+            c_vhat = (w_v / a_v) * (e(i_r) - e(io[1]))  # w_v (r - v_f,old) in the updated state
+    if not (rig and sensed):
+        c_yhat, c_vhat = e(x1), e(x2)
+
+    def sensing_tick(k: int) -> None:
+        rows = {}
+        a, b = prog.rows()  # r+ = lam r + (1 - lam) (g_cal y(t_k - n_lat T) + w_k)
+        a[:, i_r] = lam
+        a[:, iL[-1] if n_lat else x1] += (1.0 - lam) * g_cal
+        b[:, inputs["w_rls"].start + k] = 1.0 - lam
+        rows[i_r] = (a, b)
+        for j in range(n_lat):
+            a, b = prog.rows()
+            a[:, x1 if j == 0 else iL[j - 1]] = 1.0
+            rows[iL[j]] = (a, b)
+        prog.update(rows)
+        rows = {}
+        if est == "observer":
+            yo, vo, xo = io
+            a, b = prog.rows()  # y_o+ = y_o + T (v_o + l1 (r - y_o))
+            a[:, yo], a[:, vo], a[:, i_r] = 1.0 - T * l1, T, T * l1
+            rows[yo] = (a, b)
+            a, b = prog.rows()  # v_o+ = v_o + T (a21 y_o + a22 v_o + a23 x3_o + b21 u - acc f_m + l2 (r - y_o))
+            a[:, yo] = T * (am[:, 1, 0] - l2)
+            a[:, vo] = 1.0 + T * am[:, 1, 1]
+            a[:, xo] = T * am[:, 1, 2]
+            a[:, i_u] = T * b21m
+            a[:, i_fm] = -T * acc_m
+            a[:, i_r] = T * l2
+            rows[vo] = (a, b)
+            a, b = prog.rows()  # x3_o+ = x3_o + T (a31 y_o + a33 x3_o)
+            a[:, yo] = T * am[:, 2, 0]
+            a[:, xo] = 1.0 + T * am[:, 2, 2]
+            rows[xo] = (a, b)
+        else:
+            yl, vf = io
+            a, b = prog.rows()
+            a[:, yl], a[:, i_r] = a_y, 1.0 - a_y
+            rows[yl] = (a, b)
+            a, b = prog.rows()
+            a[:, vf], a[:, i_r] = a_v, 1.0 - a_v
+            rows[vf] = (a, b)
+        prog.update(rows)
+
+    def force_tick(cp: int, j: int) -> None:
+        kp, ki, kd, Tf = st.force_kp, st.force_ki_per_s, st.force_kd_s, T * nf
+        fcol, wcol = inputs["f"].start + cp, inputs["w_cell"].start + j
+        # f_m = f_dea + w; e_f = f_ref - f_m; F_m = f_ref + kp e_f + I + kd (e_f - e_prev) / Tf
+        fm_a, fm_b = prog.rows()
+        fm_a[:] = f_dea_row
+        fm_b[:, wcol] = 1.0
+        ef_a, ef_b = -fm_a, -fm_b
+        ef_b[:, fcol] += 1.0
+        Fm_a = (kp + kd / Tf) * ef_a
+        Fm_b = (kp + kd / Tf) * ef_b
+        Fm_b[:, fcol] += 1.0
+        Fm_a[:, i_I] += 1.0
+        Fm_a[:, i_ep] -= kd / Tf
+        I_a = ki * Tf * ef_a
+        I_a[:, i_I] += 1.0
+        prog.update({i_fm: (fm_a, fm_b), i_ep: (ef_a, ef_b), i_Fm: (Fm_a, Fm_b), i_I: (I_a, ki * Tf * ef_b)})
+
+    # -- interaction controller ---------------------------------------------------------------------
+    pm_c = profile.matrices(ym)  # (9): k*(y) at the believed displacement
+    m_n = 3 + n_i
+    u_a = -K[0] * e(i_s) - K[m_n - 2] * c_yhat - K[m_n - 1] * c_vhat  # (18)
+    for j, idx in enumerate(ix["x_i"]):
+        u_a = u_a - K[1 + j] * e(idx)
+    ei_a = c_yhat.copy()  # e_i = y_c - C_i x_i - D_fi f_meas (11)
+    if n_i:
+        ei_a[:, ix["x_i"]] -= pm_c["C_i"]
+    D_fi = pm_c["D_fi"]
+    if n_i:
+        pm0 = profile.matrices(np.array([profile.y0_star_mm]))
+        Mi = np.zeros((3, 3))
+        Mi[:2, :2] = pm0["A_i"][0]
+        Mi[:2, 2] = pm0["B_fi"][0]
+        Ei = expm(Mi * Tc)  # (10), exact ZOH at Tc as the emulation
+
+    def control_tick(cp: int) -> None:
+        rows = {}
+
+        def with_force(a, coef):
+            """Add coef x f_meas: the held load cell (rig) or the exogenous force (sampled)."""
+            b = np.zeros((M, m))
+            if rig:
+                a[:, ix["fl"][0]] += coef
+            else:
+                b[:, inputs["f"].start + cp] = coef
+            return a, b
+
+        a = e(i_s) + Tc * ei_a  # x_s+ = x_s + Tc e_i (12)
+        rows[i_s] = with_force(a, -Tc * D_fi)
+        for j, r in enumerate(ix["x_i"]):
+            a = np.zeros((M, n))
+            a[:, ix["x_i"]] = Ei[j, :2]
+            rows[r] = with_force(a, np.full(M, Ei[j, 2]))
+        if d == 0:
+            rows[i_u] = (u_a.copy(), np.zeros((M, m)))
+        else:
+            iq = ix["q"]
+            rows[i_u] = (e(iq[-1]), np.zeros((M, m)))
+            for j in range(d - 1, 0, -1):
+                rows[iq[j]] = (e(iq[j - 1]), np.zeros((M, m)))
+            rows[iq[0]] = (u_a.copy(), np.zeros((M, m)))
+        prog.update(rows)
+
+    # -- outputs: z from the true displacement and the force on the DEA (13) ---------------------------
+    aug = build_augmented(truth, profile, shaping, y)
+    cz = np.zeros((M, n))
+    cz[:, i_s] = aug.C_za[:, 0]
+    if n_i:
+        cz[:, ix["x_i"]] = aug.C_za[:, 1:1 + n_i]
+    cz[:, ix["x"]] = aug.C_za[:, 1 + n_i:]
+    if rig:
+        cz += aug.D_fa[:, None] * f_dea_row[None, :]  # D_fa f_dea
+
+    C_z, D_z, C_u, D_u, C_e, D_e = ([] for _ in range(6))
+    j_force = 0
+    for k in range(L):
+        cp = k // nc
+        if k % nc == 0:
+            c, dd = prog.output(cz)
+            if not rig:
+                dd[:, inputs["f"].start + cp] += aug.D_fa
+            C_z.append(c)
+            D_z.append(dd)
+        if rig:
+            sensing_tick(k)
+            if k % nf == 0:
+                force_tick(cp, j_force)
+                j_force += 1
+        if k % nc == 0:
+            c, dd = prog.output(c_yhat - e(x1)) if rig else (np.zeros((M, n)), np.zeros((M, m)))
+            C_e.append(c)
+            D_e.append(dd)
+            control_tick(cp)
+            c, dd = prog.output(e(i_u))
+            C_u.append(c)
+            D_u.append(dd)
+        plant_tick(cp)
+    names = []
+    for name, size in blocks:
+        names += [name if size == 1 else f"{name}{j + 1}" for j in range(size)]
+    st3 = lambda xs: np.stack(xs, axis=1)  # noqa: E731
+    return LoopModel(loop=loop, A=prog.F, B=prog.G, C_z=st3(C_z), D_z=st3(D_z), C_u=st3(C_u), D_u=st3(D_u),
+                     C_e=st3(C_e), D_e=st3(D_e), period_s=L * T, inputs=inputs, names=tuple(names))
+
+
+# ---------------------------------------------------------------------------------------------
+# What the checks read from a lifted loop
+# ---------------------------------------------------------------------------------------------
+def decay_rates(lm: LoopModel) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous-equivalent decay rate ln|z| / period of the slowest mode, and the spectral radius.
+
+    Returns
+    -------
+    decay_per_s : (M,)
+        max_i ln|z_i| / period (1/s); < 0 iff the loop is stable.  A pole at -2 rad/s of a loop
+        sampled at 5 kHz sits at |z| = 0.9996: this states it as -2 1/s.
+    radius : (M,)
+        max_i |z_i| over one lifted period.
+    """
+    r = np.abs(np.linalg.eigvals(lm.A)).max(axis=1)
+    with np.errstate(divide="ignore"):
+        return np.log(r) / lm.period_s, r
+
+
+def bilinear_systems(lm: LoopModel, stable: np.ndarray):
+    """(A, B, C, D, stable) of the continuous systems with the l2 gain of the lifted force channel
+    (see :func:`hinf_force_to_z`); unstable points keep their discrete matrices and stable=False."""
+    from .norms import _as_mimo, bilinear_to_continuous
+
+    A, B, C, D = _as_mimo(*lm.force_channel())
+    A, B, C, D = A.copy(), B.copy(), C.copy(), D.copy()
+    if stable.any():
+        A[stable], B[stable], C[stable], D[stable] = bilinear_to_continuous(A[stable], B[stable], C[stable],
+                                                                            D[stable], lm.period_s)
+    return A, B, C, D, stable
+
+
+def hinf_force_to_z(lm: LoopModel, stable: np.ndarray | None = None) -> np.ndarray:
+    """l2 gain from the (held) forces to z of the lifted loop, per point (inf where unstable).
+
+    The lifted system has one force input and one z output per control sample of the period, so
+    its H-infinity norm is the l2 gain of the periodic loop for forces held over each control
+    period and z read at the control samples (computed by the bilinear map to continuous time and
+    the Hamiltonian iteration of :mod:`.norms`)."""
+    from .norms import bilinear_to_continuous, hinf_norm_batch
+
+    A, B, C, D = lm.force_channel()
+    out = np.full(A.shape[0], np.inf)
+    ok = np.abs(np.linalg.eigvals(A)).max(axis=1) < 1.0 if stable is None else stable
+    if ok.any():
+        Ac, Bc, Cc, Dc = bilinear_to_continuous(A[ok], B[ok], C[ok], D[ok], lm.period_s)
+        out[ok] = hinf_norm_batch(Ac, Bc, Cc, Dc)
+    return out
+
+
+@dataclass(frozen=True)
+class LoopNoise:
+    """Stationary RMS values of the rig loop driven by the measurement noise (axis 0 = point).
+
+    u_rms_kV2 : total RMS of the applied u; u_rms_sensing_kV2, u_rms_load_cell_kV2 its two parts;
+    sensing_error_rms_mm : RMS of y_hat - y at the control samples.
+    """
+
+    u_rms_kV2: np.ndarray
+    u_rms_sensing_kV2: np.ndarray
+    u_rms_load_cell_kV2: np.ndarray
+    sensing_error_rms_mm: np.ndarray
+
+
+def loop_noise(lm: LoopModel, y_raw_noise_rms_mm: np.ndarray, settings: LoopSettings,
+               stable: np.ndarray | None = None, parts: bool = True) -> LoopNoise:
+    """Propagate the self-sensing and load-cell noise through the lifted rig loop.
+
+    Parameters
+    ----------
+    lm : LoopModel of the rig
+    y_raw_noise_rms_mm : (M,)
+        Measured RMS of y_raw for a static actuator (:func:`~dea_ic_cli.sensing.linear.measure_sensing_noise`).
+    settings : LoopSettings
+    stable : (M,) bool, optional
+        Where the loop is stable, if known (unstable points get NaN).
+    parts : bool
+        Also split u's RMS into its sensing and load-cell parts (one more Gramian); without it
+        the parts are NaN.
+
+    Notes
+    -----
+    The RLS estimate's noise is modelled as white noise w entering the first-order tracking model
+    (r+ = lambda r + (1 - lambda)(y + w)); Var(w) = sigma^2 (1 + lambda) / (1 - lambda) reproduces
+    the measured variance sigma^2 of y_raw (its spectrum follows the same first-order shape within
+    some 30 % up to 200 Hz, measured).  The load-cell noise is white at the force-loop rate
+    (rig.load_cell_noise_mN), as the emulation draws it.  The state covariance over the period
+    solves X = A X A^T + B S B^T (:func:`~.norms.discrete_gramian_batch`); each output's variance
+    is averaged over the control samples of the period.
+    """
+    from .norms import discrete_gramian_batch
+
+    lam = settings.forgetting
+    M, _, m = lm.B.shape
+    if stable is None:
+        stable = np.abs(np.linalg.eigvals(lm.A)).max(axis=1) < 1.0
+    var_s = np.zeros((M, m))
+    var_s[:, lm.inputs["w_rls"]] = np.reshape(np.asarray(y_raw_noise_rms_mm) ** 2 * (1 + lam) / (1 - lam), (M, 1))
+    var_c = np.zeros((M, m))
+    var_c[:, lm.inputs["w_cell"]] = settings.load_cell_noise_N**2
+
+    def variances(vw):
+        Q = np.einsum("mnk,mk,mjk->mnj", lm.B, vw, lm.B)
+        X = discrete_gramian_batch(lm.A, Q, stable)
+
+        def out_var(C, D):
+            return (np.einsum("mpn,mnj,mpj->mp", C, X, C) + np.einsum("mpk,mk,mpk->mp", D, vw, D)).mean(axis=1)
+        return out_var(lm.C_u, lm.D_u), out_var(lm.C_e, lm.D_e)
+    u_all, e_all = variances(var_s + var_c)
+    us = uc = np.full(M, np.nan)
+    if parts:
+        us, _ = variances(var_s)
+        uc = np.clip(u_all - us, 0.0, None)
+    return LoopNoise(u_rms_kV2=np.sqrt(u_all), u_rms_sensing_kV2=np.sqrt(us), u_rms_load_cell_kV2=np.sqrt(uc),
+                     sensing_error_rms_mm=np.sqrt(e_all))
