@@ -118,7 +118,8 @@ def simulate_step(exp: Experiment, out: Path, modes: list[str] | None = None, fo
     """
     from .design.synthesis import model_from_spec
     from .io.hdf5 import TracesWriter, read_design
-    from .sim.runner import compute_metrics, simulate
+    from .sim.runner import run, trace_of
+    from .sim.setup import build_setup
 
     outcome = SimulateOutcome(exp)
     if not exp.design_path.exists():
@@ -148,16 +149,14 @@ def simulate_step(exp: Experiment, out: Path, modes: list[str] | None = None, fo
                       spec.simulation.storage_dtype, stale_chain="; ".join(chain)) as writer:
         for mode in run_modes:
             with naming_spec(loaded):
-                tr = simulate(plant, profile, shaping, design.K, spec.v_max_kV, spec.force, spec.simulation,
-                              spec.sensing, spec.rig, mode, design.y_domain_mm, base_dir=base_dir)
-            noise = spec.rig.load_cell_noise_mN * 1e-3 if mode == "rig" else 0.0
-            met = compute_metrics(tr, profile, design.y_domain_mm, spec.simulation.warmup_s, noise)
-            writer.add_run(tr, met)
-            outcome.metrics[mode] = met
-            outcome.warnings += [f"{mode}: {w}" for w in run_warnings(met.saturation_share, met.settling_times_s)]
-            outcome.statuses[mode] = (tr.status, tr.message, tr.wall_s,
-                                      float(tr.time_s[-1]) if tr.time_s.size else 0.0)
-            del tr  # stored: free its samples before the next mode runs (resources.run_memory_bytes)
+                setup = build_setup(plant, profile, shaping, design.K, spec.v_max_kV, spec.force, spec.simulation,
+                                    spec.sensing, spec.rig, mode, design.y_domain_mm, base_dir=base_dir)
+                res = run(setup, writer.sink)  # streamed to the file chunk by chunk; metrics at the full rate
+            writer.finish_run(trace_of(setup, res), res.metrics)
+            outcome.metrics[mode] = res.metrics
+            outcome.warnings += [f"{mode}: {w}" for w in run_warnings(res.metrics.saturation_share,
+                                                                      res.metrics.settling_times_s)]
+            outcome.statuses[mode] = (res.status, res.message, res.wall_s, res.t_end_s)
     record_step(exp.results_dir, "simulate", simulation_key(inputs, df.design_sha256, run_modes), [exp.traces_path])
     return outcome
 

@@ -1,9 +1,9 @@
 """Memory a simulation run needs, and what the machine can give it.
 
-Until the runner streams its samples to disk as it computes them, a run holds every stored
-sample of the mode being run in memory.  :func:`check_run_memory` estimates that before the run
-starts and refuses a run that would not fit, instead of letting the machine swap or the kernel's
-out-of-memory killer end it.
+The runner streams its samples to ``traces.h5`` chunk by chunk, so a run holds a fixed set of
+buffers whatever its duration.  :func:`check_run_memory` estimates that before the run starts and
+refuses a run that would not fit (on a machine with very little free memory), instead of letting
+the machine swap or the kernel's out-of-memory killer end it.
 """
 
 from __future__ import annotations
@@ -25,13 +25,13 @@ BASE_BYTES = 300 * 2**20
 """Interpreter, numpy, scipy, h5py and numba with the compiled kernel: 260 MB measured for a 1 s run."""
 
 METRIC_TEMPORARIES = 6
-"""Arrays of one record length that :func:`~dea_ic_cli.sim.runner.compute_metrics` allocates
-(squares, masks, the running sum and its indices)."""
+"""Arrays of one chunk that the streaming metrics allocate (the trailing mean, masks, jumps)."""
 
 OVERHEAD_FACTOR = 1.3
-"""Resident memory over the arrays counted: HDF5 chunk buffers, compression and allocator slack.
-Measured (``/usr/bin/time -f %M``, 60 s at 20 kHz): 7.4 MB per simulated second above the base
-against 5.9 MB counted, a factor of 1.25."""
+"""Resident memory over the arrays counted (allocator slack, compression buffers), kept from the
+measurement of the in-memory runner (1.25).  For the streaming runner it errs on the safe side:
+a 600 s full-rate rig run into traces.h5 grew by 41 MB during the run (``benchmarks/bench_sim.py``)
+against 46 MB counted here (60 MB with the factor)."""
 
 
 def run_memory_bytes(sim: SimulationSpec, modes) -> int:
@@ -39,18 +39,25 @@ def run_memory_bytes(sim: SimulationSpec, modes) -> int:
 
     Notes
     -----
-    With n = duration x acquisition rate samples and r = n / decimate stored ones, the mode being
-    run holds its record, (signals + time) x r values, its inputs at full rate (time, reference
-    force and, in rig mode, voltage and current noise: 2 or 4 x n values) and the metric
-    temporaries; each mode is written to traces.h5 and freed before the next one runs, so the
-    peak is that of the largest mode, times OVERHEAD_FACTOR, plus the base.
+    With n = duration x acquisition rate samples and r = n / decimate + 2 stored ones, a run holds
+    (:mod:`dea_ic_cli.sim.runner`): the kernel's record of one chunk, signals x c values with
+    c = min(CHUNK_SAMPLES, n); the block of stored samples handed to the file, (signals + time) x
+    min(STORE_BLOCK_SAMPLES, r); the chunk's inputs (sample index, time, reference force and, in
+    rig mode, voltage and current noise: 3 or 5 x c) and the metric temporaries; and the HDF5
+    chunk buffers of traces.h5, (signals + time) x min(TRACE_CHUNK_SAMPLES, r) values.  None of
+    these grows with the duration; the modes run one after the other.  Times OVERHEAD_FACTOR,
+    plus the base.
     """
+    from .sim.runner import CHUNK_SAMPLES, STORE_BLOCK_SAMPLES
     from .sim.trace import SIGNALS
 
+    hdf5_chunk = 1 << 16  # io.hdf5.TRACE_CHUNK_SAMPLES (not imported here: validate needs no h5py)
     n = int(round(sim.duration_s * sim.acquisition_rate_hz)) + 1
     r = n // int(sim.decimate) + 2
-    inputs = 4 if "rig" in list(modes) else 2
-    values = (len(SIGNALS) + 1 + METRIC_TEMPORARIES) * r + inputs * n
+    c = min(CHUNK_SAMPLES, n)
+    inputs = 5 if "rig" in list(modes) else 3
+    values = (len(SIGNALS) * c + (len(SIGNALS) + 1) * (min(STORE_BLOCK_SAMPLES, r) + min(hdf5_chunk, r))
+              + (inputs + METRIC_TEMPORARIES) * c)
     return BASE_BYTES + int(OVERHEAD_FACTOR * BYTES_PER_VALUE * values)
 
 
@@ -97,5 +104,5 @@ def check_run_memory(loaded: LoadedSpec, modes=None) -> None:
     raise SpecError(f"{loaded.path or loaded.name}: simulation.duration_s: {sim.duration_s:g} s at "
                     f"{sim.acquisition_rate_hz:g} Hz (decimate {sim.decimate}, modes {', '.join(modes)}) needs about "
                     f"{need / gb:.1f} GB of memory; allowed: at most {MEMORY_SHARE * avail / gb:.1f} GB here "
-                    f"({MEMORY_SHARE:.0%} of the {avail / gb:.1f} GB available): shorten the run or raise "
-                    f"simulation.decimate")
+                    f"({MEMORY_SHARE:.0%} of the {avail / gb:.1f} GB available): free memory for it (a streamed run "
+                    f"needs about the same whatever its duration)")

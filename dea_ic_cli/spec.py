@@ -216,7 +216,7 @@ Y_LIMIT_MM = 100.0
 
 RATE_LIMIT_HZ = 200_000.0
 """Highest sampling rate: 10x the default 20 kHz, which already resolves the 1 kHz probe;
-memory and run time grow in proportion."""
+run time and stored data grow in proportion."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -355,8 +355,8 @@ class SimulationSpec:
     modes: tuple = _f(("ideal", "rig"), doc="any of ideal, rig")
     y_init_mm: float | None = _f(None, lo=0, lo_open=True, hi=Y_LIMIT_MM, doc="default: on the desired profile at f(0)")
     warmup_s: float = _f(1.0, lo=0, hi=3600, doc="metrics ignore the first warmup_s (less than duration_s)")
-    acquisition_rate_hz: float = _f(20000.0, lo=1000, hi=RATE_LIMIT_HZ, doc="(memory and run time grow with it; 20 "
-                                                                            "kHz already resolves the 1 kHz probe)")
+    acquisition_rate_hz: float = _f(20000.0, lo=1000, hi=RATE_LIMIT_HZ, doc="(run time and stored data grow with it; "
+                                                                            "20 kHz already resolves the 1 kHz probe)")
     control_rate_hz: float = _f(5000.0, lo=100, hi=RATE_LIMIT_HZ, doc="at most acquisition_rate_hz")
     force_loop_rate_hz: float = _f(2000.0, lo=100, hi=RATE_LIMIT_HZ, doc="at most acquisition_rate_hz")
     control_delay_samples: int = _f(1, lo=0, hi=8, doc="computation delay of the interaction controller in control "

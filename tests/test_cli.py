@@ -251,19 +251,21 @@ def test_a_run_too_large_for_the_memory_is_refused_before_it_starts(tmp_path, mo
     import re
 
     import dea_ic_cli.resources as resources
+    from dea_ic_cli.spec import parse_spec
 
-    # 3600 s at 200 kHz: some 270 GB of samples, more than any test machine holds
+    # the runner streams to traces.h5: 3600 s at 200 kHz (some 270 GB of samples) needs no more
+    # memory than a short run
     spec = write_spec(tmp_path, "huge", "simulation: {duration_s: 3600, acquisition_rate_hz: 200000}\n")
-    res = run_cli(["validate", str(spec)], tmp_path)
-    assert res.code == 2
-    assert res.err.startswith(f"error: {spec}: simulation.duration_s: 3600 s at 200000 Hz (decimate 1, modes ideal, rig) "
-                          f"needs about 269.9 GB of memory; allowed: at most")
-    # a short run against a machine that has 1 GB: simulate refuses before running anything
-    monkeypatch.setattr(resources, "available_memory_bytes", lambda: 10**9)
+    assert run_cli(["validate", str(spec)], tmp_path).code == 0
+    short = resources.run_memory_bytes(parse_spec(FAST_DESIGN).spec.simulation, ["ideal", "rig"])
+    huge = resources.run_memory_bytes(parse_spec(spec.read_text()).spec.simulation, ["ideal", "rig"])
+    assert huge == short
+    # a machine with 0.4 GB free: simulate refuses before running anything
+    monkeypatch.setattr(resources, "available_memory_bytes", lambda: 4 * 10**8)
     spec = write_spec(tmp_path, "long", FAST_DESIGN + "simulation: {duration_s: 120}\n")
     res = run_cli(["simulate", str(spec)], tmp_path)
     assert res.code == 2
-    assert re.search(r"needs about 1\.\d GB of memory; allowed: at most 0\.5 GB here \(50% of the 1\.0 GB available\)",
+    assert re.search(r"needs about 0\.\d GB of memory; allowed: at most 0\.2 GB here \(50% of the 0\.4 GB available\)",
                      res.err), res.err
     assert not (tmp_path / "results" / "long" / "traces.h5").exists()
 

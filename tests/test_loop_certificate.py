@@ -100,10 +100,10 @@ def test_loop_settings_read_the_keys_the_emulation_reads():
     st = LoopSettings.from_spec(s)
     assert (st.ctrl_div, st.control_delay_samples, st.plant_substeps) == (8, 3, 8)
     assert (st.amplifier_bandwidth_hz, st.force_kp, st.forgetting, st.observer_hz) == (700.0, 2.0, 0.99, 30.0)
-    from dea_ic_cli.sim import runner
+    from dea_ic_cli.sim import setup
 
-    assert st.observer_damping == runner.OBSERVER_DAMPING
-    assert st.load_cell_damping_ratio == runner.LOAD_CELL_DAMPING_RATIO
+    assert st.observer_damping == setup.OBSERVER_DAMPING
+    assert st.load_cell_damping_ratio == setup.LOAD_CELL_DAMPING_RATIO
     assert st.period_ticks(RIG) == math.lcm(8, 10) and st.period_ticks(SAMPLED) == 8
 
 

@@ -137,7 +137,7 @@ class LoopSettings:
     @classmethod
     def from_spec(cls, spec) -> LoopSettings:
         # the constants the emulation's observer and contact use (one home, in the runner)
-        from ..sim.runner import LOAD_CELL_DAMPING_RATIO, OBSERVER_DAMPING
+        from ..sim.setup import LOAD_CELL_DAMPING_RATIO, OBSERVER_DAMPING
 
         sim, sn, rig = spec.simulation, spec.sensing, spec.rig
         bp = design_bandpass(sn.bandpass_low_hz, sn.bandpass_high_hz, sim.acquisition_rate_hz)

@@ -68,3 +68,40 @@ def rls_update(theta, P, phi, z, forgetting):
             P_new[i, j] = pij
             P_new[j, i] = pij
     return theta_new, P_new
+
+
+@njit(cache=True, inline="always")
+def rls_update_2(theta0, theta1, P00, P01, P11, phi0, phi1, z, forgetting):
+    """:func:`rls_update` for two parameters on scalars (no arrays, no allocation).
+
+    Parameters
+    ----------
+    theta0, theta1 : float
+        Current estimate.
+    P00, P01, P11 : float
+        Current covariance, symmetric (P10 = P01).
+    phi0, phi1 : float
+        Regressor.
+    z : float
+        Measured output.
+    forgetting : float
+        lambda in (0, 1].
+
+    Returns
+    -------
+    theta0, theta1, P00, P01, P11 : float
+        The update of :func:`rls_update`, with the same operations in the same order, so that the
+        two agree to the last bit for a symmetric P (tested); this is the form the simulation
+        kernel runs at the acquisition rate.  The symmetrisation 0.5 (P_ij + P_ji) of the general
+        form is the identity here, because only one off-diagonal entry is stored.
+    """
+    Pphi0 = P00 * phi0 + P01 * phi1
+    Pphi1 = P01 * phi0 + P11 * phi1
+    denom = forgetting + phi0 * Pphi0 + phi1 * Pphi1
+    err = z - phi0 * theta0 - phi1 * theta1
+    t0 = theta0 + Pphi0 / denom * err
+    t1 = theta1 + Pphi1 / denom * err
+    q00 = (P00 - Pphi0 * Pphi0 / denom) / forgetting
+    q01 = (P01 - Pphi0 * Pphi1 / denom) / forgetting
+    q11 = (P11 - Pphi1 * Pphi1 / denom) / forgetting
+    return t0, t1, q00, q01, q11

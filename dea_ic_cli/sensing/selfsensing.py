@@ -1,7 +1,7 @@
 """Capacitive self-sensing, paper Sec. III-F: RC model (33), RLS on (34), Ce -> y.
 
-Pipeline per 20 kHz acquisition sample (the same functions run inside the simulation kernel
-and in :func:`estimate_capacitance`, which the tests call on synthetic signals):
+Pipeline per 20 kHz acquisition sample (the same :func:`estimator_step` runs inside the simulation
+kernel and in :func:`estimate_capacitance`, which the tests call on synthetic signals):
 
 1. measured v (kV) and i (uA) pass through the same band-pass (``sensing.bandpass_*``), a
    Butterworth of order 2 (one pole pair per edge) as second-order sections, started in its
@@ -12,7 +12,8 @@ and in :func:`estimate_capacitance`, which the tests call on synthetic signals):
    the samples; the band-pass is linear and time-invariant, so the same relation holds for the
    filtered sequences.  (Pairing instantaneous current samples with a difference of voltage
    samples instead biases Ce by some 10 % at a 1 kHz probe behind a 1 kHz amplifier);
-3. RLS with exponential forgetting (:func:`~dea_ic_cli.sensing.rls.rls_update`) on (34) written as
+3. RLS with exponential forgetting (:func:`~dea_ic_cli.sensing.rls.rls_update`, run as its
+   two-parameter scalar form ``rls_update_2``) on (34) written as
    dv/dt = Re di/dt + i/Ce, parameters ``theta = [Re (kOhm), 1/Ce (1/nF)]`` (the paper's (34)
    misprints the first term as Re i).  Units: kV, uA, s, so 1 nF = 1 uA s/kV and the factor
    1e-6 turns kOhm into kV/uA.  The instantaneous currents of the Re term are taken as means of
@@ -27,12 +28,13 @@ and in :func:`estimate_capacitance`, which the tests call on synthetic signals):
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 from scipy import signal
 
-from .rls import rls_update
+from .rls import rls_update_2
 
 RE_SCALE_KV_PER_UA_PER_KOHM = 1e-6
 """1 kOhm * 1 uA = 1e-6 kV: scales the di/dt regressor so that theta[0] is Re in kOhm."""
@@ -60,19 +62,113 @@ def design_bandpass(low_hz: float, high_hz: float, rate_hz: float) -> BandPass:
     return BandPass(sos=np.ascontiguousarray(sos, dtype=float), zi_unit=signal.sosfilt_zi(sos))
 
 
-@njit(cache=True)
-def sos_step(sos, zi, x):
-    """One sample through second-order sections (transposed direct form II); updates ``zi`` in place."""
-    for s in range(sos.shape[0]):
-        b0, b1, b2, a1, a2 = sos[s, 0], sos[s, 1], sos[s, 2], sos[s, 4], sos[s, 5]
-        yk = b0 * x + zi[s, 0]
-        zi[s, 0] = b1 * x - a1 * yk + zi[s, 1]
-        zi[s, 1] = b2 * x - a2 * yk
-        x = yk
-    return x
+class EstimatorParams(NamedTuple):
+    """Parameters of :func:`estimator_step`.
+
+    Attributes
+    ----------
+    b0, b1, b2, a1, a2 : float
+        The band-pass, one second-order section (scipy convention, a0 = 1), on v and i alike.
+    sample_period_s : float
+        Acquisition period T.
+    forgetting : float
+        RLS forgetting factor lambda.
+    """
+
+    b0: float
+    b1: float
+    b2: float
+    a1: float
+    a2: float
+    sample_period_s: float
+    forgetting: float
 
 
-@njit(cache=True)
+class EstimatorState(NamedTuple):
+    """State of :func:`estimator_step` (steps 1-3 of the module notes).
+
+    Attributes
+    ----------
+    zv0, zv1, zi0, zi1 : float
+        Band-pass section states (transposed direct form II) of v and i.
+    v1_kV, v2_kV, i1_uA, i2_uA : float
+        Band-passed v and i of the previous two samples (k-1, k-2); zeros at the start.
+    Re_hat_kohm, inv_Ce_hat_per_nF : float
+        RLS estimate theta = [Re, 1/Ce].
+    P00, P01, P11 : float
+        RLS covariance (symmetric).
+    """
+
+    zv0: float
+    zv1: float
+    zi0: float
+    zi1: float
+    v1_kV: float
+    v2_kV: float
+    i1_uA: float
+    i2_uA: float
+    Re_hat_kohm: float
+    inv_Ce_hat_per_nF: float
+    P00: float
+    P01: float
+    P11: float
+
+
+def estimator_params(bandpass: BandPass, rate_hz: float, forgetting: float) -> EstimatorParams:
+    """:class:`EstimatorParams` of a one-section band-pass (what :func:`design_bandpass` returns)."""
+    if bandpass.sos.shape[0] != 1:
+        raise ValueError(f"the estimator runs one band-pass section; got {bandpass.sos.shape[0]}")
+    b0, b1, b2, _, a1, a2 = (float(c) for c in bandpass.sos[0])
+    return EstimatorParams(b0, b1, b2, a1, a2, 1.0 / rate_hz, float(forgetting))
+
+
+def estimator_initial(bandpass: BandPass, v0_kV: float, i0_uA: float, theta0, P0) -> EstimatorState:
+    """Estimator state with the band-pass in its steady state for constant v0, i0 (output 0)."""
+    P0 = np.asarray(P0, dtype=float)
+    if P0.shape != (2, 2) or P0[0, 1] != P0[1, 0]:
+        raise ValueError("P0 must be a symmetric 2 x 2 covariance")
+    zv = bandpass.zi_unit[0] * v0_kV
+    zi = bandpass.zi_unit[0] * i0_uA
+    # (+ 0.0 turns a -0.0 of zi_unit * 0 into +0.0, like a zero-initialised state)
+    return EstimatorState(float(zv[0]) + 0.0, float(zv[1]) + 0.0, float(zi[0]) + 0.0, float(zi[1]) + 0.0,
+                          0.0, 0.0, 0.0, 0.0,
+                          float(theta0[0]), float(theta0[1]), float(P0[0, 0]), float(P0[0, 1]), float(P0[1, 1]))
+
+
+@njit(cache=True, inline="always")
+def estimator_step(p, s, v_meas_kV, i_meas_uA):
+    """Band-pass, derivative pairing and RLS update (34) for one acquisition sample.
+
+    Parameters
+    ----------
+    p : EstimatorParams
+    s : EstimatorState
+    v_meas_kV, i_meas_uA : float
+        Measured voltage at t_k and mean current over [t_k-1, t_k].
+
+    Returns
+    -------
+    EstimatorState
+        With the RLS estimate updated by the regression of the previous period (module notes, 3).
+    """
+    # 1. band-pass, one section in transposed direct form II
+    vb = p.b0 * v_meas_kV + s.zv0
+    zv0 = p.b1 * v_meas_kV - p.a1 * vb + s.zv1
+    zv1 = p.b2 * v_meas_kV - p.a2 * vb
+    ib = p.b0 * i_meas_uA + s.zi0
+    zi0 = p.b1 * i_meas_uA - p.a1 * ib + s.zi1
+    zi1 = p.b2 * i_meas_uA - p.a2 * ib
+    # 2.-3. regression of (34) over the previous period: dv/dt = Re di/dt + i / Ce
+    T = p.sample_period_s
+    z = (s.v1_kV - s.v2_kV) / T
+    phi0 = RE_SCALE_KV_PER_UA_PER_KOHM * (ib - s.i2_uA) / (2.0 * T)  # Re di/dt, (34)
+    phi1 = s.i1_uA  # i / Ce with i the period-mean current, (34)
+    th0, th1, P00, P01, P11 = rls_update_2(s.Re_hat_kohm, s.inv_Ce_hat_per_nF, s.P00, s.P01, s.P11,
+                                           phi0, phi1, z, p.forgetting)
+    return EstimatorState(zv0, zv1, zi0, zi1, vb, s.v1_kV, ib, s.i1_uA, th0, th1, P00, P01, P11)
+
+
+@njit(cache=True, inline="always")
 def interp_uniform(x0, dx, table, x):
     """Linear interpolation in a table sampled at x0 + k dx; clamps outside the table."""
     r = (x - x0) / dx
@@ -84,40 +180,6 @@ def interp_uniform(x0, dx, table, x):
     k = int(r)
     w = r - k
     return table[k] * (1.0 - w) + table[k + 1] * w
-
-
-@njit(cache=True)
-def sensing_step(sos, zi_v, zi_i, prev, theta, P, v_meas_kV, i_meas_uA, T_s, forgetting):
-    """Band-pass, derivative pairing and RLS update for one acquisition sample.
-
-    Parameters
-    ----------
-    sos : (n_sections, 6)
-        Band-pass sections; ``zi_v``, ``zi_i`` are the filter states of v and i (updated in place).
-    prev : (4,)
-        Band-passed [v_k-1, v_k-2, i_k-1, i_k-2] (updated in place; zeros at the start).
-    theta, P : (2,), (2, 2)
-        RLS state [Re (kOhm), 1/Ce (1/nF)] and covariance.
-    v_meas_kV, i_meas_uA : float
-        Measured voltage at t_k and mean current over [t_k-1, t_k].
-    T_s : float
-        Acquisition period.
-
-    Returns
-    -------
-    theta, P : new RLS state (the regression of the previous period, see the module notes).
-    """
-    vb = sos_step(sos, zi_v, v_meas_kV)
-    ib = sos_step(sos, zi_i, i_meas_uA)
-    z = (prev[0] - prev[1]) / T_s  # dv/dt over the previous period, (34)
-    phi = np.empty(2)
-    phi[0] = RE_SCALE_KV_PER_UA_PER_KOHM * (ib - prev[3]) / (2.0 * T_s)  # Re di/dt, (34)
-    phi[1] = prev[2]  # i / Ce with i the period-mean current, (34)
-    prev[1] = prev[0]
-    prev[0] = vb
-    prev[3] = prev[2]
-    prev[2] = ib
-    return rls_update(theta, P, phi, z, forgetting)
 
 
 @dataclass(frozen=True)
@@ -164,16 +226,13 @@ def calibration_inverse(y_mm: np.ndarray, Ce_nF: np.ndarray, n: int = 4096) -> C
 
 
 @njit(cache=True)
-def _estimate_loop(v_kV, i_uA, sos, zi_v, zi_i, theta0, P0, T_s, forgetting):
+def _estimate_loop(p, s, v_kV, i_uA):
     n = v_kV.shape[0]
     out = np.empty((n, 2))
-    prev = np.zeros(4)  # filters start in their steady state, whose output is 0 (no DC gain)
-    theta = theta0.copy()
-    P = P0.copy()
     for k in range(n):
-        theta, P = sensing_step(sos, zi_v, zi_i, prev, theta, P, v_kV[k], i_uA[k], T_s, forgetting)
-        out[k, 0] = theta[0]
-        out[k, 1] = theta[1]
+        s = estimator_step(p, s, v_kV[k], i_uA[k])
+        out[k, 0] = s.Re_hat_kohm
+        out[k, 1] = s.inv_Ce_hat_per_nF
     return out
 
 
@@ -187,7 +246,7 @@ def estimate_capacitance(v_kV: np.ndarray, i_uA: np.ndarray, rate_hz: float, ban
     v_kV, i_uA : (n,)
         Voltage samples at t_k and mean currents over [t_k-1, t_k], at ``rate_hz``.
     theta0, P0 : (2,), (2, 2)
-        Initial [Re (kOhm), 1/Ce (1/nF)] and covariance.
+        Initial [Re (kOhm), 1/Ce (1/nF)] and covariance (symmetric).
 
     Returns
     -------
@@ -195,9 +254,7 @@ def estimate_capacitance(v_kV: np.ndarray, i_uA: np.ndarray, rate_hz: float, ban
     """
     v = np.ascontiguousarray(v_kV, dtype=float)
     i = np.ascontiguousarray(i_uA, dtype=float)
-    zi_v = bandpass.zi_unit * v[0]
-    zi_i = bandpass.zi_unit * i[0]
-    th = _estimate_loop(v, i, bandpass.sos, zi_v, zi_i, np.asarray(theta0, float), np.asarray(P0, float),
-                        1.0 / rate_hz, forgetting)
+    th = _estimate_loop(estimator_params(bandpass, rate_hz, forgetting),
+                        estimator_initial(bandpass, float(v[0]), float(i[0]), theta0, P0), v, i)
     with np.errstate(divide="ignore"):
         return th[:, 0], 1.0 / th[:, 1]

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -99,12 +99,27 @@ class Metrics:
     warmup_s: float = field(metadata=declared("s", "samples before this time are left out of the metrics"))
 
 
+@runtime_checkable
 class TraceSink(Protocol):
     """Where a run puts its stored (already decimated) samples, chunk by chunk.
 
-    The runner calls :meth:`begin` once per run, :meth:`append` once per chunk (``time_s`` (n,)
-    and one (n,) array per name given to ``begin``) and :meth:`end` once when the run stops.
-    An in-memory sink builds a :class:`Trace`; :class:`dea_ic_cli.io.hdf5.H5TraceSink` appends to
+    The runner (:func:`dea_ic_cli.sim.runner.run`) calls :meth:`begin` once per run, :meth:`append`
+    once per chunk and :meth:`end` once when the run stops:
+
+    - ``begin(mode, names)``: ``mode`` is 'ideal' or 'rig'; ``names`` are the signal names in
+      storage order (the keys of :data:`SIGNALS`, units in ``SIGNALS[name][0]``).
+    - ``append(time_s, columns)``: ``time_s`` (n,) float64 sample times in s; ``columns`` maps each
+      name to an (n,) float64 array.  n may be 0.  The arrays are views of buffers the runner
+      reuses for the next chunk: they are valid during the call only, a sink that keeps data
+      must copy it.
+    - ``end(status, message)``: ``status`` is a :class:`RunStatus` (the run stopped early for
+      'diverged' and 'left_domain'; its samples up to the stop were appended), or the string
+      'failed' when the run raised an exception (the exception propagates after ``end``; a file
+      sink should discard its output).  ``message`` says why the run stopped ('' when completed).
+
+    Rates, discretisation scheme, decimation and wall time of the run are in the ``RunSetup`` and
+    ``RunResult`` of :mod:`dea_ic_cli.sim.runner`, not passed through the sink.
+    :class:`MemorySink` builds a :class:`Trace`; :class:`dea_ic_cli.io.hdf5.H5TraceSink` appends to
     chunked datasets on disk.
     """
 
@@ -120,3 +135,54 @@ def emit(trace: Trace, sink: TraceSink) -> None:
     sink.begin(trace.mode, tuple(trace.signals))
     sink.append(trace.time_s, trace.signals)
     sink.end(trace.status, trace.message)
+
+
+class MemorySink:
+    """A :class:`TraceSink` that copies every chunk into one growing in-memory array.
+
+    Parameters
+    ----------
+    capacity : int
+        Samples to reserve at ``begin`` (the runner knows how many it will store); the storage
+        doubles when more arrive.
+
+    Notes
+    -----
+    Time and signals share one (1 + n_signals, capacity) array (one row each, so every signal is a
+    contiguous row view): one large allocation is backed by huge pages where the system offers
+    them, which makes filling fresh memory several times cheaper than many separate arrays.
+    """
+
+    def __init__(self, capacity: int = 0):
+        self.capacity = int(capacity)
+        self.mode = ""
+        self.names: tuple[str, ...] = ()
+        self.status = ""
+        self.message = ""
+        self._n = 0
+        self._data = np.zeros((1, 0))
+
+    def begin(self, mode: str, names: tuple[str, ...]) -> None:
+        self.mode, self.names = mode, tuple(names)
+        self._n = 0
+        self._data = np.empty((1 + len(self.names), self.capacity))
+
+    def append(self, time_s: np.ndarray, columns: dict[str, np.ndarray]) -> None:
+        m = len(time_s)
+        a, b = self._n, self._n + m
+        if b > self._data.shape[1]:
+            grown = np.empty((self._data.shape[0], max(2 * self._data.shape[1], b, 1024)))
+            grown[:, :a] = self._data[:, :a]
+            self._data = grown
+        self._data[0, a:b] = time_s
+        for j, n in enumerate(self.names, start=1):
+            self._data[j, a:b] = columns[n]
+        self._n = b
+
+    def end(self, status: str, message: str) -> None:
+        self.status, self.message = status, message
+
+    def arrays(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """(time_s, signals) of everything appended: contiguous (row) views of the samples received."""
+        n = self._n
+        return self._data[0, :n], {name: self._data[j, :n] for j, name in enumerate(self.names, start=1)}
