@@ -364,6 +364,30 @@ def report(target: str | None = typer.Argument(None, help="Spec file or results 
 
 
 @app.command()
+def export(target: str | None = typer.Argument(None, help="Spec file or results folder; default: the current experiment."),
+           fmt: str = typer.Option(..., "--format", help="json, mat, c or python-control."),
+           out: Path | None = typer.Option(None, "--out", help="Folder for the exported files (default: <results folder>/export)."),
+           results: Path = typer.Option(DEFAULT_OUT, "--results", help="Results root the experiment is found in."),
+           force: bool = typer.Option(False, "--force", help="Export even if the spec changed since the design.")):
+    """Export the stored controller for a real-time target or another tool; never re-designs.
+
+    Example: dea-ic export --format c --out target/
+    """
+    def go():
+        from .export.step import FORMATS, export_step
+        if fmt not in FORMATS:
+            raise UsageError(f"--format: {fmt!r} is not one of {', '.join(FORMATS)}")
+        exp = resolve_target(target, results)
+        typer.echo(f"experiment: {exp.name}" + (" (current)" if target is None else ""))
+        res = export_step(exp, fmt, out if out is not None else exp.results_dir / "export", force)
+        for n in res.notes:
+            typer.echo(f"note: {n}", err=True)
+        for p in res.paths:
+            typer.echo(f"  {p}")
+    _run(go)
+
+
+@app.command()
 def batch(specs: Path = typer.Argument(Path("specs"), help="Folder of spec files (*.yaml)."),
           out: Path = typer.Option(DEFAULT_OUT, "--out", help="Results root."),
           jobs: int = typer.Option(0, "--jobs", "-j", help="Parallel processes (default: the core count)."),

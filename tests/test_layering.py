@@ -19,14 +19,15 @@ PACKAGE = ROOT / "dea_ic_cli"
 CORE = ("dea_ic_cli.model", "dea_ic_cli.design", "dea_ic_cli.sim", "dea_ic_cli.sensing")
 FORBIDDEN_IN_CORE = {"h5py", "matplotlib", "typer", "yaml"}
 EDGES = ("dea_ic_cli.io", "dea_ic_cli.cli", "dea_ic_cli.pipeline", "dea_ic_cli.batch", "dea_ic_cli.workspace",
-         "dea_ic_cli.identity")
+         "dea_ic_cli.identity", "dea_ic_cli.export")
 SCHEMA = "dea_ic_cli.spec"
 """The spec schema: the core reads its frozen dataclasses (ForceSpec, SimulationSpec, ...), and it
 is the one module that parses YAML.  Its own ``import yaml`` is therefore not followed; every
 other path from the core to yaml is."""
 
 HOMES = {"h5py": {"dea_ic_cli.io.hdf5", "dea_ic_cli.io.mapper"}, "matplotlib": {"dea_ic_cli.io.figures"},
-         "typer": {"dea_ic_cli.cli"}, "yaml": {"dea_ic_cli.spec"}, "cvxpy": {"dea_ic_cli.design.lmi"}}
+         "typer": {"dea_ic_cli.cli"}, "yaml": {"dea_ic_cli.spec"}, "cvxpy": {"dea_ic_cli.design.lmi"},
+         "control": {"dea_ic_cli.export.control_models"}}
 
 
 def _module_name(path: Path) -> str:
