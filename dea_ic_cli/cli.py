@@ -1,4 +1,4 @@
-"""dea-ic command line: validate, design, verify, simulate, report, batch.
+"""dea-ic command line: validate, design, verify, simulate, report, export, batch.
 
 Each command is load -> call -> write -> summarise; library errors become exit codes here:
 
@@ -366,7 +366,7 @@ def report(target: str | None = typer.Argument(None, help="Spec file or results 
 @app.command()
 def export(target: str | None = typer.Argument(None, help="Spec file or results folder; default: the current experiment."),
            fmt: str = typer.Option(..., "--format", help="json, mat, c or python-control."),
-           out: Path | None = typer.Option(None, "--out", help="Folder for the exported files (default: <results folder>/export)."),
+           out: Path | None = typer.Option(None, "--out", help="Folder for the files (default: <results folder>/export)."),
            results: Path = typer.Option(DEFAULT_OUT, "--results", help="Results root the experiment is found in."),
            force: bool = typer.Option(False, "--force", help="Export even if the spec changed since the design.")):
     """Export the stored controller for a real-time target or another tool; never re-designs.

@@ -16,7 +16,6 @@ what the emulation interpolates) and the closed form is documentation.
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
