@@ -108,6 +108,22 @@ def _quantities(obj, path=""):
             yield from _quantities(v, f"{path}[{j}]")
 
 
+def _bare_numbers(obj, path=""):
+    """Paths of numbers that are not the value of a quantity (so carry no units)."""
+    if isinstance(obj, dict):
+        if "value" in obj and "units" in obj:
+            return []
+        return [p for k, v in obj.items() for p in _bare_numbers(v, f"{path}.{k}")]
+    if isinstance(obj, list):
+        return [p for j, v in enumerate(obj) for p in _bare_numbers(v, f"{path}[{j}]")]
+    return [path] if isinstance(obj, (int, float)) and not isinstance(obj, bool) else []
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_every_number_of_the_description_has_units(name, root):
+    assert _bare_numbers(_description(name, root)) == [".format_version"]
+
+
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_every_export_validates_against_the_schema(name, root):
     import jsonschema

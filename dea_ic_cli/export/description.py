@@ -145,7 +145,8 @@ def _shaping_section(spec, Tc: float) -> dict[str, Any]:
     sh = spec.shaping
     dynamic = spec.profile.kind == "msd"
     return {
-        "table_I_row": 3 if dynamic else (1 if spec.profile.kind == "linear" else 2),
+        "table_I_row": q(3 if dynamic else (1 if spec.profile.kind == "linear" else 2), "-",
+                         "row of Table I the filter's parameterisation comes from", "Table I"),
         "omega_k_rad_per_s": q(sh.omega_k_rad_per_s, "rad/s", "integral corner frequency omega_k", "Table I"),
         "M_s": q(sh.M_s, "-", "high-frequency bound on the normalised interaction error", "Table I"),
         "continuous": {
