@@ -316,6 +316,7 @@ class DesignSpec:
     grid_points: int = _f(50, lo=2, hi=5000)
     dense_factor: int = _f(10, lo=10, hi=100, doc="verification grid = dense_factor x grid_points")
     lmi_margin: float = _f(1e-6, lo=0, lo_open=True, hi=1e-2, doc="strictness margin, solver units")
+    refine: bool = _f(False, doc="refine the LMI gain on the BMI (19)-(20) with a full P (docs/design.md)")
     f_min_N: float | None = _f(None, lo=-FORCE_LIMIT_N, hi=FORCE_LIMIT_N, doc="force range for the "
                                                                               "achievable-region check: give both "
                                                                               "or neither (then it follows from the "

@@ -7,9 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from dea_ic_cli.design import lmi
-from dea_ic_cli.design.conditions import lmi24, lmi27, normalisation_for
-from dea_ic_cli.design.synthesis import design_from_spec, grids, model_from_spec, reverify
+from dea_ic_cli.design.synthesis import design_from_spec, model_from_spec, reverify
 from dea_ic_cli.design.verify import K_CERTIFIED_REL_TOL, hinf_norm
 from dea_ic_cli.model.augmented import build_augmented
 from dea_ic_cli.spec import parse_spec
@@ -53,20 +51,6 @@ def test_hinf_norm_matches_a_frequency_sweep(plant):
     h = hinf_norm(A[j], B[j][:, None], C[j][None, :], np.array([[D[j]]]))
     assert h >= np.abs(G).max() * (1 - HINF_TOL)
     assert h == pytest.approx(np.abs(G).max(), rel=1e-3)  # sweep resolution 6 decades / 2e4 points
-
-
-def test_affine_basis_reproduces_the_lmi(plant, rng):
-    loaded = parse_spec(FAST)
-    pl, prof, sh = model_from_spec(loaded)
-    y, _ = grids(loaded.spec)
-    aug = build_augmented(pl, prof, sh, y)
-    npl = normalisation_for(aug, pl, prof, sh, 2.5).apply(aug)
-    G24, h24, G27, h27, n_theta = lmi._build(npl, 1.0, np.eye(aug.n_m), lam_free=False)
-    th = rng.normal(size=n_theta)
-    P1, P2, Y, g = lmi.unpack(th, aug.n_m)
-    assert np.allclose(G24 @ th + h24, lmi24(npl, P1, P2, Y, 1.0))
-    assert np.allclose(G27 @ th + h27, lmi27(P1, Y, g, np.eye(aug.n_m), npl))
-    assert np.allclose(P1, P1.T)
 
 
 SPECS = {

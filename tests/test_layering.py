@@ -26,7 +26,9 @@ is the one module that parses YAML.  Its own ``import yaml`` is therefore not fo
 other path from the core to yaml is."""
 
 HOMES = {"h5py": {"dea_ic_cli.io.hdf5", "dea_ic_cli.io.mapper"}, "matplotlib": {"dea_ic_cli.io.figures"},
-         "typer": {"dea_ic_cli.cli"}, "yaml": {"dea_ic_cli.spec"}, "cvxpy": {"dea_ic_cli.design.lmi"},
+         "typer": {"dea_ic_cli.cli"}, "yaml": {"dea_ic_cli.spec"},
+         "clarabel": {"dea_ic_cli.design.lmi"}, "scs": {"dea_ic_cli.design.lmi"},
+         "cvxpy": set(),  # the conic data go to the solvers directly; only benchmarks/ uses cvxpy
          "control": {"dea_ic_cli.export.control_models"}}
 
 

@@ -133,6 +133,14 @@ class NormalisedPlant:
         return NormalisedPlant(self.y_mm[idx], self.A[idx], self.B_f[idx], self.B_u[idx], self.C_z[idx],
                                self.D_f[idx], self.n_m, self.time_scale, self.d)
 
+    def joined(self, other: NormalisedPlant) -> NormalisedPlant:
+        """This plant's grid points followed by those of ``other`` (same coordinates)."""
+        def cat(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+            return np.concatenate([a, b])
+        return NormalisedPlant(cat(self.y_mm, other.y_mm), cat(self.A, other.A), cat(self.B_f, other.B_f),
+                               cat(self.B_u, other.B_u), cat(self.C_z, other.C_z), cat(self.D_f, other.D_f),
+                               self.n_m, self.time_scale, self.d)
+
     @property
     def lmi_size(self) -> int:
         """Side of the matrix in (24): n_m + 1 (x3) + 1 (f) + 1 (z)."""
@@ -226,3 +234,53 @@ def lmi27(P1: np.ndarray, Y: np.ndarray, gamma2, W: np.ndarray, npl: NormalisedP
     out[m, :m] = Yn
     out[m, m] = gamma2
     return out
+
+
+def bmi19(npl: NormalisedPlant, P: np.ndarray, K_hat: np.ndarray, lam2) -> np.ndarray:
+    """Left-hand side of the BMI (19) at every grid point, shape (N, n_a + 2, n_a + 2).
+
+    Parameters
+    ----------
+    P : (n_a, n_a)
+        Full symmetric Lyapunov matrix (solver coordinates), not restricted to (22).
+    K_hat : (n_m,)
+        Gain in solver coordinates (u^ = -K^ x^_m); ``Normalisation.gain_from_solver`` maps it to K~.
+    lam2 : float
+        lambda^2.
+
+    Notes
+    -----
+    Rows/columns (x_a, f, z); (19) requires the result to be negative definite::
+
+        [ He{(A_a - B_ua K C_ma) P}   B_fa    P C_za^T ]
+        [ .                           -I      D_fa^T   ]
+        [ .                           .       -lam^2 I ]
+
+    The printed (19) writes the (1,1) block as He{A_a P - B_ua K C_ma P}: the same matrix.  With
+    P = diag(P1, P2) (22) and K = Y P1^-1 (23) this is (24) entry by entry (x_a = [x_m, x3]).
+    The time scale and the balancing of the solver coordinates act on (19) by congruence exactly
+    as on (24), so the solver-coordinate P certifies the same K.
+    """
+    N = npl.N
+    n = npl.A.shape[1]
+    m = npl.n_m
+    KC = np.zeros(n)
+    KC[:m] = K_hat  # K C_ma
+    A_cl = npl.A - npl.B_u[:, :, None] * KC[None, None, :]  # (18) in (15)
+    L = np.zeros((N, n + 2, n + 2))
+    L[:, :n, :n] = sym(A_cl @ P)  # (19), block (1,1)
+    L[:, :n, n] = npl.B_f
+    L[:, n, :n] = npl.B_f
+    PC = npl.C_z @ P  # rows: (P C_z^T)^T, P symmetric
+    L[:, :n, n + 1] = PC
+    L[:, n + 1, :n] = PC
+    L[:, n, n] = -1.0
+    L[:, n, n + 1] = npl.D_f
+    L[:, n + 1, n] = npl.D_f
+    L[:, n + 1, n + 1] = -lam2
+    return L
+
+
+def norm_KW(K_tilde: np.ndarray, W: np.ndarray) -> float:
+    """||K~ W|| (the induced 2-norm of the row K~ W), which (20) bounds by gamma."""
+    return float(np.linalg.norm(np.atleast_2d(K_tilde) @ W, 2))

@@ -1,9 +1,10 @@
 """From a parsed spec to a verified interaction-control gain: grid, augmented plant (13),
-LMI problem (24), (27), K = Y P1^-1 (32), independent verification.
+LMI problem (24), (27), K = Y P1^-1 (32), independent verification, and optionally a refinement of
+the BMI (19)-(20) from that verified start (``design.refine``).
 
 Outcomes (:class:`DesignStatus`): 'designed' (solved and every verification check passed),
 'infeasible' (lambda below the shaping filter's own feedthrough, decided before solving, or the
-solver certified infeasibility; ``advice`` says what binds),
+solver's infeasibility certificate checked in NumPy; ``advice`` says what binds),
 'numerically_unsolved' (no solver on the ladder reached an answer), and
 'verification_failed' (an answer that did not pass the NumPy checks; never reported as a success).
 """
@@ -33,8 +34,9 @@ from ..model.profiles import Profile
 from ..model.shaping import ShapingFilter
 from ..model.statics import Statics, static_analysis
 from ..spec import ForceSpec, LoadedSpec, read_force_csv
-from .conditions import Normalisation, normalisation_for
+from .conditions import Normalisation, norm_KW, normalisation_for
 from .lmi import INFEASIBLE, SOLVED, Attempt, solve_lmi
+from .refine import Refinement, refine_bmi
 from .verify import Certificate, Check, Verification, VerificationSetup, verify_design
 
 log = logging.getLogger(__name__)
@@ -70,7 +72,8 @@ class Design:
     K_tilde: np.ndarray | None = field(metadata=declared(
         "-", "gain in normalised coordinates (the one W weighs), of K or of K_candidate", "(27), (28)",
         shape="(n_m,)"))
-    gamma: float | None = field(metadata=declared("-", "certified bound on ||K~ W||", "(27), (28)"))
+    gamma: float | None = field(metadata=declared(
+        "-", "certified bound on ||K~ W||: by (27)-(28) for the LMI design, by (20) for a refined one", "(27), (28)"))
     norm_KW: float | None = field(metadata=declared("-", "actual ||K~ W||", "(28)"))
     lam: float = field(metadata=declared("- (N/N)", "L2-gain bound lambda of f -> z", "(24)"))
     W: np.ndarray = field(metadata=declared(
@@ -90,9 +93,11 @@ class Design:
         "-", "the independent NumPy certificate (absent unless solved)"))
     attempts: tuple[Attempt, ...] = field(metadata=declared("-", "every solver call, in order"))
     timings_s: dict[str, float] = field(metadata=declared(
-        "s", "'build' (grids, NumPy bases, cvxpy problem objects), 'compile' (cvxpy canonicalisation), 'solver' "
-        "(time the solvers report), 'solve' (wall time of all solve calls, includes 'compile'), 'verify', 'total'",
-        volatile=True))
+        "s", "'model' (plant, grids, statics, augmented plants), 'build' (construction of the conic problems: "
+        "NumPy bases and sparse data), 'compile' (solver setup), 'solver' (time the solvers report for their "
+        "iterations), 'solve' (wall time of the solver calls, includes 'compile' and 'solver'), 'verify', "
+        "'refine' (the whole BMI refinement with its solves and per-iterate verifications; 0 when off), 'total'; "
+        "'build' to 'verify' count the LMI synthesis only", volatile=True))
     statics: Statics = field(metadata=declared(
         "-", "static analysis of the actuator and the profile (Fig. 2(d), 3, 5)"))
     warnings: tuple[str, ...] = field(default=(), metadata=declared("-", "what the user should know about this design"))
@@ -111,6 +116,13 @@ class Design:
         "-", "static analysis of the worst-case plant sample of the uncertainty section (absent without one)"))
     worst_plant_label: str = field(default="", metadata=declared(
         "-", "which plant sample is the worst case, with its parameter values ('' without uncertainty)"))
+    P12: np.ndarray | None = field(default=None, metadata=declared(
+        "- (solver coordinates)", "off-diagonal block of the full Lyapunov matrix P = [[P1, P12], [P12^T, P2]] "
+        "of a refined design (Y = K P1 still holds); absent for the block-diagonal certificate (22)", "(19)",
+        shape="(n_m, 1)"))
+    refinement: Refinement | None = field(default=None, metadata=declared(
+        "-", "record of the BMI refinement when design.refine is on (also when it changed nothing)",
+        "(19), (20)"))
 
     @property
     def designed(self) -> bool:
@@ -127,7 +139,7 @@ class Design:
             return None
         yd = self.verification.y_dense_mm if self.verification is not None else self.y_grid_mm
         return Certificate(self.P1, self.P2, self.Y, self.gain, float(self.gamma), self.lam, self.W,
-                           self.normalisation, self.y_grid_mm, yd)
+                           self.normalisation, self.y_grid_mm, yd, P12=self.P12)
 
     @property
     def y_domain_mm(self) -> tuple[float, float]:
@@ -170,24 +182,40 @@ def model_from_spec(loaded: LoadedSpec) -> tuple[Plant, Profile, ShapingFilter]:
 
 
 def _solve_balanced(aug, norm0: Normalisation, lam, W, margin):
-    """Solve, rescale the solver coordinates by sqrt(diag P), solve again (exact substitution).
+    """Solve, rescale the solver coordinates by sqrt(diag P), centre there (exact substitution).
+
+    1. Phase 1 in the normalised coordinates; its answer only sets the scaling (and gamma^2), so it
+       is not required to be strictly feasible.  A certified infeasibility ends here.
+    2. Phase 2 alone in the balanced coordinates, under GAMMA2_BACKOFF x that gamma^2 (phase 1 would
+       only repeat the same optimum: gamma does not depend on the coordinates).
+    3. If that gives no validated point: both phases in the balanced coordinates, then both in the
+       unbalanced ones.  A certified infeasibility from a validated phase 1 is the result.
 
     Returns (solution, normalisation it lives in, all attempts, problem-construction seconds).
     """
-    sol0 = solve_lmi(norm0.apply(aug), lam, W, margin, centre=False)
+    sol0 = solve_lmi(norm0.apply(aug), lam, W, margin, centre=False, validate=False)
     attempts = list(sol0.attempts)
     builds = [sol0.build_s]
-    if sol0.outcome != SOLVED or sol0.P1 is None or sol0.P2 is None:
+    if sol0.outcome != SOLVED or sol0.P1 is None or sol0.P2 is None or sol0.gamma is None:
         return sol0, norm0, attempts, builds
     d0 = np.ones(aug.n_a) if norm0.d is None else norm0.d
-    d = d0 * np.sqrt(np.concatenate([np.diag(sol0.P1), sol0.P2.ravel()]))
-    norm1 = norm0.balanced(d)
-    sol1 = solve_lmi(norm1.apply(aug), lam, W, margin)
+    p = np.concatenate([np.diag(sol0.P1), sol0.P2.ravel()])
+    if not np.all(p > 0) or not np.all(np.isfinite(p)):
+        p = np.ones(aug.n_a)  # an unusable first answer: balance nothing
+    norm1 = norm0.balanced(d0 * np.sqrt(p))
+    npl1 = norm1.apply(aug)
+    sol1 = solve_lmi(npl1, lam, W, margin, g_opt=sol0.gamma**2)
     attempts += sol1.attempts
     builds.append(sol1.build_s)
     if sol1.outcome == SOLVED:
         return sol1, norm1, attempts, builds
-    log.warning("balanced re-solve ended %s; centring the first solution", sol1.outcome)
+    log.info("centring under the first gamma gave no validated point; solving both phases")
+    sol1 = solve_lmi(npl1, lam, W, margin)
+    attempts += sol1.attempts
+    builds.append(sol1.build_s)
+    if sol1.outcome in (SOLVED, INFEASIBLE):
+        return sol1, norm1, attempts, builds
+    log.warning("balanced re-solve ended %s; solving in the unbalanced coordinates", sol1.outcome)
     sol0 = solve_lmi(norm0.apply(aug), lam, W, margin)
     return sol0, norm0, attempts + list(sol0.attempts), builds + [sol0.build_s]
 
@@ -257,14 +285,14 @@ def design_from_spec(loaded: LoadedSpec) -> Design:
     W = weight_matrix(spec, aug.n_m)
     norm0 = normalisation_for(aug, plant, profile, shaping, v_max)
     structural = structural_infeasibility(aug_dense, lam)
-    t_build = time.perf_counter()
+    t_model = time.perf_counter()
     if structural is not None:  # decided without a solver: every grid point is infeasible on its own
         return Design(status=DesignStatus.INFEASIBLE, K=None, K_tilde=None, gamma=None, norm_KW=None, P1=None,
                       P2=None, Y=None, verification=None, lam=lam, W=W, normalisation=norm0, y_grid_mm=y, aug=aug,
                       attempts=(), warnings=tuple(warnings), statics=statics,
                       state_names=aug.state_names[:aug.n_m], state_units=aug.state_units[:aug.n_m],
-                      timings_s=dict(build=t_build - t0, compile=0.0, solver=0.0, solve=0.0, verify=0.0,
-                                     total=time.perf_counter() - t0),
+                      timings_s=dict(model=t_model - t0, build=0.0, compile=0.0, solver=0.0, solve=0.0, verify=0.0,
+                                     refine=0.0, total=time.perf_counter() - t0),
                       advice=structural[1], infeasible_points_mm=tuple(float(v) for v in y))
     sol, norm, attempts, builds = _solve_balanced(aug, norm0, lam, W, margin)
     t_solve = time.perf_counter()
@@ -272,12 +300,13 @@ def design_from_spec(loaded: LoadedSpec) -> Design:
     common = dict(lam=lam, W=W, normalisation=norm, y_grid_mm=y, aug=aug, attempts=tuple(attempts),
                   warnings=tuple(warnings), statics=statics,
                   state_names=aug.state_names[:aug.n_m], state_units=aug.state_units[:aug.n_m])
-    setup_s = t_build - t0 + sum(builds)
 
-    def timings(verify_s: float) -> dict[str, float]:
-        return dict(build=setup_s, compile=float(np.nansum([a.compile_s for a in attempts])),
-                    solver=float(np.nansum([a.solver_s for a in attempts])), solve=float(sum(a.solve_s for a in attempts)),
-                    verify=verify_s, total=time.perf_counter() - t0)
+    def timings(verify_s: float, refine_s: float = 0.0) -> dict[str, float]:
+        return dict(model=t_model - t0, build=float(sum(builds)),
+                    compile=float(np.nansum([a.compile_s for a in attempts])),
+                    solver=float(np.nansum([a.solver_s for a in attempts])),
+                    solve=float(sum(a.solve_s for a in attempts)),
+                    verify=verify_s, refine=refine_s, total=time.perf_counter() - t0)
     if sol.outcome != SOLVED or sol.P1 is None or sol.P2 is None or sol.Y is None or sol.gamma is None:
         if sol.outcome == INFEASIBLE:
             min_lam, bad, advice = _diagnose(aug, norm0, lam, W, margin)
@@ -297,13 +326,60 @@ def design_from_spec(loaded: LoadedSpec) -> Design:
     t_ver = time.perf_counter()
     status = DESIGNED if ver.passed else VERIFICATION_FAILED
     advice = "" if ver.passed else advice_for(ver, setup)
-    worst_statics, worst_label, worst_warnings = _worst_plant_statics(setup, ver, profile, f_range, v_max, scan)
+    result = dict(K=K if ver.passed else None, K_candidate=None if ver.passed else K, K_tilde=K_tilde,
+                  gamma=sol.gamma, norm_KW=norm_KW(K_tilde, W), P1=sol.P1, P2=sol.P2, Y=sol.Y, verification=ver)
+    refinement = None
+    if ver.passed and spec.design.refine:
+        refinement = refine_design(setup, cert)
+        if refinement.improved:
+            result.update(refined_result(refinement, cert))
+    t_ref = time.perf_counter()
+    worst_statics, worst_label, worst_warnings = _worst_plant_statics(setup, result["verification"], profile,
+                                                                      f_range, v_max, scan)
     common["warnings"] = tuple(warnings) + worst_warnings
-    return Design(status=status, K=K if ver.passed else None, K_candidate=None if ver.passed else K,
-                  K_tilde=K_tilde, gamma=sol.gamma,
-                  norm_KW=float(np.linalg.norm(K_tilde @ W, 2)), P1=sol.P1, P2=sol.P2, Y=sol.Y,
-                  verification=ver, timings_s=timings(t_ver - t_solve), advice=advice,
-                  worst_statics=worst_statics, worst_plant_label=worst_label, **common)
+    return Design(status=status, timings_s=timings(t_ver - t_solve, t_ref - t_ver), advice=advice,
+                  worst_statics=worst_statics, worst_plant_label=worst_label, refinement=refinement,
+                  **result, **common)
+
+
+def refine_design(setup: VerificationSetup, cert: Certificate) -> Refinement:
+    """Refine a verified LMI certificate on the BMI (19)-(20) (:func:`refine.refine_bmi`); every
+    iterate is checked by :func:`verify_design` with its own full-P certificate.
+
+    Parameters
+    ----------
+    setup : VerificationSetup
+        What the certificate is checked on (plant, grids, loop settings, plant sample).
+    cert : Certificate
+        The verified LMI design (22), (32), in its solver coordinates.
+    """
+    aug = setup.aug_grid
+    norm = cert.normalisation
+    m = aug.n_m
+
+    def check(P, K_hat, gamma):
+        P1, P2, P12 = P[:m, :m], P[m:, m:], P[:m, m:]
+        K = norm.gain_to_physical(norm.gain_from_solver(K_hat))
+        c = Certificate(P1, P2, K_hat @ P1, K, float(gamma), cert.lam, cert.W, norm, cert.y_grid_mm, cert.y_dense_mm,
+                        P12=P12)  # (23): Y = K P1
+        v = verify_design(setup, c)
+        return v.passed, v
+
+    P0 = np.zeros((aug.n_a, aug.n_a))
+    P0[:m, :m], P0[m:, m:] = cert.P1, cert.P2  # (22): the LMI certificate is a feasible point of (19)
+    K0 = np.linalg.solve(cert.P1, cert.Y)  # (32), solver coordinates
+    margin = setup.spec.design.lmi_margin
+    return refine_bmi(norm.apply(aug), P0, K0, cert.lam, cert.W, margin, check, npl_dense=norm.apply(setup.aug_dense))
+
+
+def refined_result(r: Refinement, cert: Certificate) -> dict:
+    """The Design fields of an improved refinement (gain, certificate, its verification)."""
+    m = r.K_hat.size
+    P1 = r.P[:m, :m]
+    norm = cert.normalisation
+    K_tilde = norm.gain_from_solver(r.K_hat)
+    return dict(K=norm.gain_to_physical(K_tilde), K_tilde=K_tilde, gamma=r.gamma, norm_KW=norm_KW(K_tilde, cert.W),
+                P1=P1, P2=r.P[m:, m:], Y=r.K_hat @ P1, P12=r.P[:m, m:], verification=r.verification)
 
 
 def structural_infeasibility(aug_dense: AugmentedPlant, lam: float) -> tuple[float, str] | None:
@@ -430,5 +506,5 @@ def reverify(loaded: LoadedSpec, certificate: Certificate, uncertainty: bool = T
     c = certificate
     cert = Certificate(np.asarray(c.P1, dtype=float), np.asarray(c.P2, dtype=float), np.asarray(c.Y, dtype=float),
                        np.asarray(c.K, dtype=float), float(c.gamma), float(c.lam), np.asarray(c.W, dtype=float),
-                       c.normalisation, y, yd)
+                       c.normalisation, y, yd, P12=None if c.P12 is None else np.asarray(c.P12, dtype=float))
     return verify_design(setup, cert, uncertainty=uncertainty)

@@ -26,6 +26,10 @@ Plant uncertainty (when the spec has an ``uncertainty`` section)
     on samples, not proven for the box.
 
 A design is reported as designed only if every check passes.
+
+A design refined on the BMI (design/refine.py) carries a full Lyapunov matrix
+P = [[P1, P12], [P12^T, P2]] instead of (22), with Y = K P1 still (23): its certificate is (19)
+itself, checked in place of (24), (22) and (27), and gamma bounds ||K~ W|| directly (20).
 """
 
 from __future__ import annotations
@@ -43,7 +47,7 @@ from ..model.profiles import Profile
 from ..model.shaping import ShapingFilter
 from ..model.uncertainty import PlantSample, box_from_spec, plant_at, sample_box, spearman
 from ..spec import Spec
-from .conditions import Normalisation, NormalisedPlant, lmi24, lmi27
+from .conditions import Normalisation, NormalisedPlant, bmi19, lmi24, lmi27
 from .loop import RIG, SAMPLED, LoopSettings, build_loop, decay_rates, hinf_force_to_z, loop_noise
 from .norms import HINF_REL_TOL, hinf_norm, hinf_norm_batch  # noqa: F401  (hinf_norm re-exported)
 
@@ -115,6 +119,9 @@ class Certificate:
         Coordinates of the decision variables (design.conditions).
     y_grid_mm : (N,)
         Design grid; ``y_dense_mm`` (M,) the verification grid.
+    P12 : (n_m, 1) or None
+        Off-diagonal block of the full P of (19) of a refined design (:func:`full_lyapunov`);
+        None for the block-diagonal certificate (22).  With it, gamma bounds ||K~ W|| by (20).
     """
 
     P1: np.ndarray
@@ -127,6 +134,12 @@ class Certificate:
     normalisation: Normalisation
     y_grid_mm: np.ndarray
     y_dense_mm: np.ndarray
+    P12: np.ndarray | None = None
+
+    @property
+    def refined(self) -> bool:
+        """The certificate is (19) with a full P rather than (24) with (22)."""
+        return self.P12 is not None
 
     def K_from_decision_variables(self) -> np.ndarray:
         """K = Y P1^-1 (32) mapped to physical units."""
@@ -147,11 +160,11 @@ class Verification:
     y_dense_mm: np.ndarray = field(metadata=declared(
         "mm", "dense verification grid (at least 10x the design grid)", shape="(M,)"))
     lmi24_max_eig_dense: np.ndarray = field(metadata=declared(
-        "- (solver units)", "largest eigenvalue of (24) on the dense grid (< 0 required), axis 0 = dense grid point",
-        "(24)", shape="(M,)"))
+        "- (solver units)", "largest eigenvalue of (24) -- of (19) for a refined design -- on the dense grid "
+        "(< 0 required), axis 0 = dense grid point", "(24), (19)", shape="(M,)"))
     lmi24_max_eig_grid: np.ndarray = field(metadata=declared(
-        "- (solver units)", "largest eigenvalue of (24) on the design grid, axis 0 = design grid point", "(24)",
-        shape="(N,)"))
+        "- (solver units)", "largest eigenvalue of (24) -- of (19) for a refined design -- on the design grid, "
+        "axis 0 = design grid point", "(24), (19)", shape="(N,)"))
     spectral_abscissa_dense: np.ndarray = field(metadata=declared(
         "1/s", "max Re eig of the frozen closed loop, axis 0 = dense grid point", "(15), (18)", shape="(M,)"))
     hinf_dense: np.ndarray = field(metadata=declared(
@@ -252,6 +265,49 @@ class VerificationSetup:
 # ---------------------------------------------------------------------------------------------
 # Check functions (each usable on its own)
 # ---------------------------------------------------------------------------------------------
+def full_lyapunov(P1: np.ndarray, P2: np.ndarray, P12: np.ndarray) -> np.ndarray:
+    """P = [[P1, P12], [P12^T, P2]] (n_a, n_a) of a refined certificate (19)."""
+    P12 = np.asarray(P12, dtype=float).reshape(P1.shape[0], -1)
+    return np.block([[P1, P12], [P12.T, np.atleast_2d(P2)]])
+
+
+def certificate_checks(cert: Certificate, npg: NormalisedPlant, npd: NormalisedPlant, y_grid: np.ndarray,
+                       y_dense: np.ndarray) -> tuple[list[Check], np.ndarray, np.ndarray]:
+    """The matrix inequalities of the certificate: (24), (22), (27) -- or (19) and P > 0 for a
+    refined design.  Returns (checks, largest eigenvalue on the dense grid (M,), on the design grid (N,))."""
+    P1, P2, Y = (np.asarray(a, dtype=float) for a in (cert.P1, cert.P2, cert.Y))
+    lam2 = float(cert.lam)**2
+    if cert.P12 is None:
+        e_grid = np.linalg.eigvalsh(lmi24(npg, P1, P2, Y, lam2)).max(axis=1)
+        e_dense = np.linalg.eigvalsh(lmi24(npd, P1, P2, Y, lam2)).max(axis=1)
+        label = "LMI (24)"
+    else:
+        P = full_lyapunov(P1, P2, cert.P12)
+        K_hat = np.linalg.solve(P1, Y)  # (23): Y = K P1
+        e_grid = np.linalg.eigvalsh(bmi19(npg, P, K_hat, lam2)).max(axis=1)
+        e_dense = np.linalg.eigvalsh(bmi19(npd, P, K_hat, lam2)).max(axis=1)
+        label = "BMI (19)"
+    checks = []
+    k = int(np.argmax(e_grid))
+    checks.append(Check(f"{label} max eigenvalue, design grid", float(e_grid[k]), "<", 0.0, bool(e_grid[k] < 0),
+                        float(y_grid[k])))
+    k = int(np.argmax(e_dense))
+    checks.append(Check(f"{label} max eigenvalue, dense grid ({y_dense.size} points)", float(e_dense[k]),
+                        "<", 0.0, bool(e_dense[k] < 0), float(y_dense[k])))
+    if cert.P12 is None:
+        p1 = float(np.linalg.eigvalsh(P1).min())
+        checks.append(Check("P1 min eigenvalue (22)", p1, ">", 0.0, p1 > 0))
+        p2 = float(np.linalg.eigvalsh(np.atleast_2d(P2)).min())
+        checks.append(Check("P2 min eigenvalue (22)", p2, ">", 0.0, p2 > 0))
+        l27 = float(np.linalg.eigvalsh(lmi27(P1, Y, float(cert.gamma)**2, np.asarray(cert.W, dtype=float),
+                                             npg)).min())
+        checks.append(Check("LMI (27) min eigenvalue", l27, ">", 0.0, l27 > 0))
+    else:
+        p = float(np.linalg.eigvalsh(full_lyapunov(P1, P2, cert.P12)).min())
+        checks.append(Check("P min eigenvalue (19)", p, ">", 0.0, p > 0))
+    return checks, e_dense, e_grid
+
+
 def check_certified_gain(cert: Certificate) -> tuple[Check, np.ndarray]:
     """The stored K against K = Y P1^-1 (32) from the stored decision variables."""
     K32 = cert.K_from_decision_variables()
@@ -458,24 +514,9 @@ def verify_design(setup: VerificationSetup, cert: Certificate, uncertainty: bool
     norm = cert.normalisation
     npg: NormalisedPlant = norm.apply(aug_grid)
     npd: NormalisedPlant = norm.apply(aug_dense)
-    P1, P2, Y, K = (np.asarray(a, dtype=float) for a in (cert.P1, cert.P2, cert.Y, cert.K))
+    K = np.asarray(cert.K, dtype=float)
     lam, gamma, W = float(cert.lam), float(cert.gamma), np.asarray(cert.W, dtype=float)
-    checks: list[Check] = []
-
-    e_grid = np.linalg.eigvalsh(lmi24(npg, P1, P2, Y, lam**2)).max(axis=1)
-    e_dense = np.linalg.eigvalsh(lmi24(npd, P1, P2, Y, lam**2)).max(axis=1)
-    k = int(np.argmax(e_grid))
-    checks.append(Check("LMI (24) max eigenvalue, design grid", float(e_grid[k]), "<", 0.0, bool(e_grid[k] < 0),
-                        float(aug_grid.y_mm[k])))
-    k = int(np.argmax(e_dense))
-    checks.append(Check(f"LMI (24) max eigenvalue, dense grid ({aug_dense.y_mm.size} points)", float(e_dense[k]),
-                        "<", 0.0, bool(e_dense[k] < 0), float(aug_dense.y_mm[k])))
-    p1 = float(np.linalg.eigvalsh(P1).min())
-    checks.append(Check("P1 min eigenvalue (22)", p1, ">", 0.0, p1 > 0))
-    p2 = float(np.linalg.eigvalsh(np.atleast_2d(P2)).min())
-    checks.append(Check("P2 min eigenvalue (22)", p2, ">", 0.0, p2 > 0))
-    l27 = float(np.linalg.eigvalsh(lmi27(P1, Y, gamma**2, W, npg)).min())
-    checks.append(Check("LMI (27) min eigenvalue", l27, ">", 0.0, l27 > 0))
+    checks, e_dense, e_grid = certificate_checks(cert, npg, npd, aug_grid.y_mm, aug_dense.y_mm)
     c32, K32 = check_certified_gain(cert)
     checks.append(c32)
 
@@ -488,7 +529,7 @@ def verify_design(setup: VerificationSetup, cert: Certificate, uncertainty: bool
     checks.append(Check("frozen-point H-inf norm f -> z, dense grid", float(hinf[k]), "<=", lam,
                         bool(hinf[k] <= lam), float(yd[k])))
     kw = float(np.linalg.norm(norm.gain_to_normalised(K) @ W, 2))
-    checks.append(Check("||K~ W|| (28)", kw, "<", gamma, kw < gamma))
+    checks.append(Check("||K~ W|| (20)" if cert.refined else "||K~ W|| (28)", kw, "<", gamma, kw < gamma))
     timings["certificate"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
