@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import functools
+from dataclasses import replace
 
 import numpy as np
 import pytest
-
-from dataclasses import replace
 
 from dea_ic_cli.design.conditions import bmi19
 from dea_ic_cli.design.refine import refine_bmi
