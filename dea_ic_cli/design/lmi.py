@@ -99,10 +99,8 @@ class LmiSolution:
         Gain Y P1^-1 (32) in solver coordinates (see ``Normalisation.gain_from_solver``).
     attempts : list of Attempt
     build_s : float
-        Seconds spent constructing the problem: NumPy bases of the conditions and the sparse
-        conic data (everything before the first solver call).
-    margin : float or None
-        -max eigenvalue of (24) over the design grid at the returned point (solver units).
+        Seconds spent constructing the problems: NumPy bases of the conditions and the sparse
+        conic data.
     """
 
     outcome: str
@@ -113,7 +111,6 @@ class LmiSolution:
     K_hat: np.ndarray | None
     attempts: list[Attempt] = field(default_factory=list)
     build_s: float = 0.0
-    margin: float | None = None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -724,7 +721,7 @@ def solve_lmi(npl: NormalisedPlant, lam: float, W: np.ndarray, margin: float,
         if lam_free:
             g = float(lam2)
         K_hat = np.linalg.solve(P1, Y)  # (32): K = Y P1^-1 (P1 symmetric)
-        return LmiSolution(SOLVED, P1, P2, Y, float(np.sqrt(max(g, 0.0))), K_hat, attempts, build_s, -worst24(th))
+        return LmiSolution(SOLVED, P1, P2, Y, float(np.sqrt(max(g, 0.0))), K_hat, attempts, build_s)
 
     if g_opt is not None:  # phase 2 only
         phase2 = lmi_problem(npl, lam, W, margin, lam_free, mode="centre", g_max=GAMMA2_BACKOFF * max(g_opt, margin))

@@ -53,6 +53,9 @@ centred; between them (19) can then fail.  Before a candidate is handed to the v
 is evaluated on the dense verification grid; if it fails there, the dense points where the
 violation peaks are added to the constraint grid and the same subproblem is solved again (at
 most REFINE_CUTS times per iteration).  The verification then still evaluates every dense point.
+The added points are points where the current iterate was verified, so it normally stays feasible
+for the next subproblem; should its margin there be below ``design.lmi_margin``, that subproblem
+can be infeasible, and the refinement stops with the last verified iterate.
 
 No centring step follows (unlike the LMI phase 2): every iterate is verified on the dense grid
 as it stands, and a back-off would return part of the reduction.  The returned gamma is the
@@ -90,10 +93,10 @@ REFINE_CUTS = 4
 """Re-solves of one iteration with dense points added where (19) failed between grid points."""
 
 REFINE_SIGMA = 0.1
-"""Young weight sigma relative to ||K_k|| / ||P_k||_F (see Weights).  Measured on fig8a, fig8c,
-fig9c and fig10a: 0.03 to 1 all converge to within 3 % of each other; 0.1 took the fewest
-iterations overall (7 to 18 against 9 to 49 with 1), since P has to move much further than K
-from the block-diagonal start."""
+"""Young weight sigma relative to ||K_k|| / ||P_k||_F (see Weights).  Tried during development on
+fig8a, fig8c, fig9c and fig10a with 0.03, 0.1, 0.3 and 1: the final ||K~ W|| agreed within 4 %;
+0.1 and 0.03 took 54 iterations over the four specs, 1 took 85 (49 on fig8a alone).  P has to
+move much further than K from the block-diagonal start."""
 
 
 @dataclass(frozen=True)
