@@ -4,8 +4,12 @@ skipping results that are up to date, ending with a summary table (Markdown and 
 Up to date is decided by content (:mod:`dea_ic_cli.identity`): a step is skipped when the
 results folder's manifest records that it was made from the same key (spec values after
 defaults, force CSV, code version; for simulate and report also the design's content hash) and
-every file it wrote is still there with the same bytes.  A damaged or replaced traces.h5 or PNG
-reruns its step.  One failing spec does not stop the others.
+every file it wrote is still there with the same bytes.  A damaged or replaced design.h5,
+traces.h5 or PNG reruns its step, and so does a recorded output that cannot be read back (a
+manifest that vouches for a damaged file); ``--force`` reruns every step without reading the
+old results first, so it also repairs them.  Each spec's chain holds the lock of its results
+folder (:func:`dea_ic_cli.workspace.experiment_lock`): a second batch, or a command, on the same
+folder waits for it.  One failing spec does not stop the others.
 
 Workers are separate processes (``spawn``) that die with the batch: on Linux the kernel kills
 them when the batch process ends for any reason (``PR_SET_PDEATHSIG``), elsewhere a watchdog
@@ -19,6 +23,7 @@ from __future__ import annotations
 import csv
 import ctypes
 import io
+import logging
 import math
 import multiprocessing
 import multiprocessing.connection
@@ -32,9 +37,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .errors import DeaIcError, Interrupted, UsageError
+from .identity import step_is_current
+from .workspace import LOCK_TIMEOUT_S
 
 if TYPE_CHECKING:
     from .sim.trace import Metrics
+
+log = logging.getLogger(__name__)
 
 COLUMNS = ("spec", "design", "gamma", "worst_lmi_margin", "rms_e_i_ideal_mm", "rms_e_i_rig_mm",
            "settling_rig_s", "unsettled_rig", "sensing_rms_mm", "peak_v_kV", "steps", "wall_s", "warnings", "error")
@@ -80,13 +89,11 @@ def _limit_threads() -> None:
         os.environ.setdefault(var, "1")
 
 
-def run_one(spec_path: str, out: str, force: bool) -> Row:
-    """The whole chain for one spec, skipping up-to-date steps; never raises."""
-    from .identity import report_key, simulation_key, spec_identity, step_is_current
-    from .io.hdf5 import read_design, read_metrics
-    from .pipeline import design_step, raise_for_design_status, raise_if_aborted, report_step, simulate_step
+def run_one(spec_path: str, out: str, force: bool, lock_timeout_s: float = LOCK_TIMEOUT_S) -> Row:
+    """The whole chain for one spec, skipping up-to-date steps, under the lock of its results
+    folder; never raises."""
     from .spec import load_spec
-    from .workspace import experiment_for_spec
+    from .workspace import experiment_for_spec, experiment_lock
 
     t0 = time.perf_counter()
     path, out_p = Path(spec_path), Path(out)
@@ -96,27 +103,9 @@ def run_one(spec_path: str, out: str, force: bool) -> Row:
         loaded = load_spec(path)
         row.spec = loaded.name
         exp = experiment_for_spec(loaded, out_p)
-        inputs = spec_identity(loaded)
-        if force or step_is_current(exp.results_dir, "design", inputs.design_key) is not None:
-            design_step(path, out_p)
-            done.append("design")
-        df = read_design(exp.design_path)
-        d = df.design
-        row.design = str(d.status)
-        row.gamma = d.gamma if d.gamma is not None else math.nan
-        if d.verification is not None:
-            row.worst_lmi_margin = d.verification.worst_lmi_margin
-        raise_for_design_status(d.status, d.advice)
-        sim_key = simulation_key(inputs, df.design_sha256, loaded.spec.simulation.modes)
-        if force or step_is_current(exp.results_dir, "simulate", sim_key) is not None:
-            res = simulate_step(exp, out_p, force=False)
-            done.append("simulate")
-            _fill_metrics(row, res.metrics)
-            raise_if_aborted(res)
-        _fill_metrics(row, read_metrics(exp.traces_path))
-        if force or step_is_current(exp.results_dir, "report", report_key(df.design_sha256, sim_key)) is not None:
-            report_step(exp, force=False)
-            done.append("report")
+        with experiment_lock(exp.results_dir, "batch", lock_timeout_s,
+                             on_wait=lambda msg: log.warning("%s", msg)):
+            _chain(row, done, path, out_p, loaded, exp, force)
     except DeaIcError as exc:
         row.error = f"[exit {exc.exit_code}] {exc}"
     except Exception as exc:  # a bug in one spec's chain must not stop the batch
@@ -124,6 +113,57 @@ def run_one(spec_path: str, out: str, force: bool) -> Row:
     row.steps = "+".join(done) if done else "up to date"
     row.wall_s = time.perf_counter() - t0
     return row
+
+
+def _current(results_dir: Path, step: str, key: str, force: bool) -> bool:
+    if force:
+        return False
+    why = step_is_current(results_dir, step, key)
+    if why is not None:
+        log.info("%s: rerunning %s", results_dir.name, why)
+    return why is None
+
+
+def _chain(row: Row, done: list[str], path: Path, out: Path, loaded, exp, force: bool) -> None:
+    from .errors import ResultFileError
+    from .identity import recorded_outputs, report_key, simulation_key, spec_identity
+    from .io.hdf5 import read_design, read_metrics
+    from .pipeline import design_step, raise_for_design_status, raise_if_aborted, report_step, simulate_step
+
+    inputs = spec_identity(loaded)
+    df = None
+    if _current(exp.results_dir, "design", inputs.design_key, force):
+        try:  # the file the design step wrote: design.h5, or design.failed.h5 when it failed
+            df = read_design(recorded_outputs(exp.results_dir, "design")[0])
+        except ResultFileError as exc:
+            log.warning("%s; designing again", exc)
+    if df is None:
+        _, d, _ = design_step(path, out)
+        done.append("design")
+        df = read_design(exp.design_path if d.designed else exp.failed_design_path)
+    d = df.design
+    row.design = str(d.status)
+    row.gamma = d.gamma if d.gamma is not None else math.nan
+    if d.verification is not None:
+        row.worst_lmi_margin = d.verification.worst_lmi_margin
+    raise_for_design_status(d.status, d.advice)
+    sim_key = simulation_key(inputs, df.design_sha256, loaded.spec.simulation.modes)
+    metrics = None
+    if _current(exp.results_dir, "simulate", sim_key, force):
+        try:
+            metrics = read_metrics(exp.traces_path)
+        except ResultFileError as exc:
+            log.warning("%s; simulating again", exc)
+    if metrics is None:
+        res = simulate_step(exp, out, force=False)
+        done.append("simulate")
+        _fill_metrics(row, res.metrics)
+        raise_if_aborted(res)
+        metrics = res.metrics
+    _fill_metrics(row, metrics)
+    if not _current(exp.results_dir, "report", report_key(df.design_sha256, sim_key), force):
+        report_step(exp, force=False)
+        done.append("report")
 
 
 def _fill_metrics(row: Row, metrics: dict[str, Metrics]) -> None:
@@ -167,20 +207,23 @@ def check_unique_names(spec_paths: list[Path]) -> None:
         seen[name.casefold()] = p
 
 
-def run_batch(spec_paths: list[Path], out: Path, jobs: int, force: bool, on_row=None) -> list[Row]:
-    """Run every spec; ``on_row(row)`` is called as each finishes.  Rows come back in spec order."""
+def run_batch(spec_paths: list[Path], out: Path, jobs: int, force: bool, on_row=None,
+              lock_timeout_s: float = LOCK_TIMEOUT_S) -> list[Row]:
+    """Run every spec; ``on_row(row)`` is called as each finishes.  Rows come back in spec order.
+    ``lock_timeout_s``: how long a spec waits for another process holding its results folder."""
     jobs = max(1, min(jobs, len(spec_paths)))
     if jobs == 1:
         rows = []
         for p in spec_paths:
-            rows.append(run_one(str(p), str(out), force))
+            rows.append(run_one(str(p), str(out), force, lock_timeout_s))
             if on_row:
                 on_row(rows[-1])
         return rows
-    return _run_parallel(spec_paths, out, jobs, force, on_row)
+    return _run_parallel(spec_paths, out, jobs, force, on_row, lock_timeout_s)
 
 
-def _run_parallel(spec_paths: list[Path], out: Path, jobs: int, force: bool, on_row) -> list[Row]:
+def _run_parallel(spec_paths: list[Path], out: Path, jobs: int, force: bool, on_row,
+                  lock_timeout_s: float = LOCK_TIMEOUT_S) -> list[Row]:
     """One task at a time per worker over a pipe; a worker that dies fails only its own spec."""
     ctx = multiprocessing.get_context("spawn")  # a fresh interpreter: no inherited threads or signal handlers
     _limit_threads()  # before the workers start: they import numpy before any code of theirs runs
@@ -198,7 +241,7 @@ def _run_parallel(spec_paths: list[Path], out: Path, jobs: int, force: bool, on_
     def assign(conn) -> None:
         if pending:
             i = pending.pop()
-            conn.send((str(spec_paths[i]), str(out), force))
+            conn.send((str(spec_paths[i]), str(out), force, lock_timeout_s))
             workers[conn][1] = i
         else:
             workers[conn][1] = None

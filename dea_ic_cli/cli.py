@@ -11,14 +11,18 @@ code  meaning
 3     design infeasible
 4     numerical failure: no solver answer, or the answer failed verification
 5     simulation diverged or left the design domain (traces up to then are kept)
-6     a results file is missing, unreadable or of an unknown layout
+6     a results file is missing, unreadable, damaged or of an unknown layout
 7     batch: at least one spec failed (the summary names it)
+8     cannot write results: no space left, read-only file system, permission denied,
+      --out not a folder (earlier results are unchanged, no temporary file is left)
+9     the results folder is busy: another dea-ic held its lock longer than --lock-timeout
 130   interrupted by SIGINT (Ctrl-C); 143 by SIGTERM, 129 by SIGHUP (128 + the signal number)
 ====  ==========================================================================
 
 SIGINT, SIGTERM and SIGHUP stop every command the same way: the temporary file being written is
 removed, files already renamed into place are complete, batch workers are stopped, and one line
-says so.
+says so.  design, simulate, report and batch hold an exclusive lock on each results folder they
+write (``<results>/.lock``, see :func:`dea_ic_cli.workspace.experiment_lock`).
 """
 
 from __future__ import annotations
@@ -33,8 +37,8 @@ from pathlib import Path
 import typer
 
 from . import __version__
-from .errors import DeaIcError, Interrupted, NumericalError, UsageError
-from .workspace import DEFAULT_OUT, Experiment, resolve_target, set_current
+from .errors import DeaIcError, Interrupted, NumericalError, ResultFileError, SpecError, UsageError
+from .workspace import DEFAULT_OUT, LOCK_TIMEOUT_S, Experiment, resolve_target, set_current
 
 log = logging.getLogger("dea_ic_cli")
 
@@ -50,7 +54,15 @@ app = typer.Typer(
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 
-_state = {"verbose": False}
+_state: dict = {"verbose": False, "lock_timeout_s": LOCK_TIMEOUT_S}
+
+
+def _lock(exp: Experiment, command: str):
+    """The results folder's lock for ``command``; says so on stderr when it has to wait."""
+    from .workspace import experiment_lock
+
+    return experiment_lock(exp.results_dir, command, _state["lock_timeout_s"],
+                           on_wait=lambda msg: typer.echo(f"note: {msg}", err=True))
 
 
 def _setup_logging(verbose: bool) -> None:
@@ -117,8 +129,12 @@ def install_signal_handlers() -> None:
 @app.callback(invoke_without_command=True)
 def _main(ctx: typer.Context,
           verbose: bool = typer.Option(False, "--verbose", "-v", help="Log progress and show tracebacks."),
-          version: bool = typer.Option(False, "--version", help="Print the version and exit.")):
+          version: bool = typer.Option(False, "--version", help="Print the version and exit."),
+          lock_timeout: float = typer.Option(
+              LOCK_TIMEOUT_S, "--lock-timeout", min=0.0, metavar="SECONDS",
+              help="How long to wait for another dea-ic writing the same results folder (then exit 9).")):
     _setup_logging(verbose)
+    _state["lock_timeout_s"] = lock_timeout
     if version:
         typer.echo(f"dea-ic {__version__}")
         raise typer.Exit(0)
@@ -164,7 +180,7 @@ def _design_summary(d, exp: Experiment) -> dict:
         "warnings": list(d.warnings), "advice": d.advice, "timings_s": d.timings_s,
         "solver_attempts": [dict(solver=a.solver, settings=a.settings, status=a.status, seconds=a.solve_s)
                             for a in d.attempts],
-        "design_file": str(exp.design_path),
+        "design_file": str(exp.design_path if d.designed else exp.failed_design_path),
     }
 
 
@@ -219,8 +235,12 @@ def design(spec: Path = typer.Argument(..., help="Spec file (YAML)."),
     """
     def go():
         from .pipeline import design_step, raise_for_design_status
-        loaded, d, exp = design_step(spec, out)
-        set_current(exp, out)
+        from .spec import load_spec
+        from .workspace import experiment_for_spec
+
+        with _lock(experiment_for_spec(load_spec(spec), out), "design"):
+            loaded, d, exp = design_step(spec, out)
+            set_current(exp, out)
         summary = _design_summary(d, exp)
         if as_json:
             typer.echo(json.dumps(summary, indent=1))
@@ -232,7 +252,7 @@ def design(spec: Path = typer.Argument(..., help="Spec file (YAML)."),
 
 def _print_design(d, exp: Experiment) -> None:
     echo = typer.echo
-    echo(f"experiment: {exp.name} (now current)  ->  {exp.design_path}")
+    echo(f"experiment: {exp.name} (now current)  ->  {exp.design_path if d.designed else exp.failed_design_path}")
     for w in d.warnings:
         echo(f"warning: {w}", err=True)
     gain = d.K if d.K is not None else d.K_candidate
@@ -255,6 +275,10 @@ def _print_design(d, exp: Experiment) -> None:
     echo(f"status: {status}")
     if d.advice:
         echo(f"advice: {d.advice}")
+    if not d.designed:
+        kept = (f"{exp.design_path} (the previous good design) is unchanged and stays in use"
+                if exp.design_path.exists() else f"there is no good design {exp.design_path} to fall back on")
+        echo(f"the failed attempt is kept in {exp.failed_design_path}; {kept}")
 
 
 @app.command()
@@ -264,28 +288,40 @@ def verify(design_file: Path = typer.Argument(..., help="A design.h5 written by 
     Example: dea-ic verify results/fig8a/design.h5
     """
     def go():
+        from .design.integrity import stored_certificate_checks
         from .design.synthesis import reverify
         from .io.hdf5 import read_design
+        from .pipeline import raise_for_design_status
         from .spec import parse_spec
 
         df = read_design(design_file)
         d = df.design
         cert = d.certificate()
-        if cert is None:
+        if cert is None:  # infeasible or unsolved: exit 3 or 4 with the advice, never "verified"
+            raise_for_design_status(d.status, d.advice, what=f"{design_file}: holds no verified design, its status is")
             raise NumericalError(f"{design_file}: holds no certificate (status {d.status})")
-        loaded = parse_spec(df.spec.text)
+        try:
+            loaded = parse_spec(df.spec.text)
+        except SpecError as exc:
+            raise ResultFileError(f"{design_file}: /spec/text is not a valid spec ({exc})") from None
+        stored = stored_certificate_checks(d) if d.designed else ()
         ver = reverify(loaded, cert)
+        if stored:
+            typer.echo("the stored values (as simulate checks them before running K):")
+            for c in stored:
+                typer.echo(f"  {c.describe()}")
+            typer.echo("the certificate, rebuilt from the stored spec:")
         for c in ver.checks:
             typer.echo(f"  {c.describe()}")
         if ver.uncertain_samples is not None:
             for line in _uncertainty_lines(ver):
                 typer.echo(line)
         typer.echo(f"verify {ver.timings_s.get('total', float('nan')):.2f} s")
-        if not ver.passed:
-            failed = ", ".join(c.name for c in ver.failures())
-            raise NumericalError(f"{design_file}: the stored certificate does not verify (failed: {failed})")
-        if d.K is None:
-            raise NumericalError(f"{design_file}: status {d.status}: the file holds no designed K")
+        failed = [c for c in stored if not c.passed] + ver.failures()
+        if failed or not ver.passed:
+            raise NumericalError(f"{design_file}: the stored certificate does not verify (failed: "
+                                 f"{', '.join(c.name for c in failed)})")
+        raise_for_design_status(d.status, d.advice, what=f"{design_file}: holds no verified design, its status is")
         typer.echo(f"{design_file}: certificate verified ({len(ver.checks)} checks passed)")
     _run(go)
 
@@ -318,7 +354,8 @@ def simulate(target: str | None = typer.Argument(None, help="Spec file or result
             raise UsageError(f"--mode: {mode!r} is not one of ideal, rig")
         for exp in _targets(target, all_, out):
             typer.echo(f"experiment: {exp.name}" + (" (current)" if target is None and not all_ else ""))
-            res = simulate_step(exp, out, [mode] if mode else None, force)
+            with _lock(exp, "simulate"):
+                res = simulate_step(exp, out, [mode] if mode else None, force)
             for n in res.notes:
                 typer.echo(f"note: {n}", err=True)
             for w in res.warnings:
@@ -354,7 +391,8 @@ def report(target: str | None = typer.Argument(None, help="Spec file or results 
         from .pipeline import report_step
         for exp in _targets(target, all_, out):
             typer.echo(f"experiment: {exp.name}" + (" (current)" if target is None and not all_ else ""))
-            res = report_step(exp, force)
+            with _lock(exp, "report"):
+                res = report_step(exp, force)
             for n in res.notes:
                 typer.echo(f"note: {n}", err=True)
             for p in res.paths:
@@ -412,7 +450,7 @@ def batch(specs: Path = typer.Argument(Path("specs"), help="Folder of spec files
         def show(r):
             typer.echo(f"{'FAIL' if r.failed else 'ok  '} {r.spec:12s} {r.steps:24s} {r.wall_s:7.1f} s"
                        + (f"  {r.error}" if r.failed else ""))
-        rows = run_batch(paths, out, n, force, on_row=show)
+        rows = run_batch(paths, out, n, force, on_row=show, lock_timeout_s=_state["lock_timeout_s"])
         md, csv_text = summary_markdown(rows), summary_csv(rows)
         atomic_write_text(out / "summary.md", md)
         atomic_write_text(out / "summary.csv", csv_text)

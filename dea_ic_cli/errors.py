@@ -72,3 +72,17 @@ class Interrupted(BaseException):
             return signal.Signals(self.signum).name
         except ValueError:
             return f"signal {self.signum}"
+
+
+class WriteError(DeaIcError):
+    """Results cannot be written: no space left, a read-only file system, permission denied, or
+    ``--out`` naming something that is not a folder.  The previous results are left as they were
+    and the temporary file is removed."""
+
+    exit_code = 8
+
+
+class BusyError(DeaIcError):
+    """Another dea-ic process holds the results folder's lock for longer than the wait allowed."""
+
+    exit_code = 9

@@ -338,3 +338,11 @@ def step_is_current(results_dir: Path, step: str, key: str) -> str | None:
         except ResultFileError as exc:
             return f"{step}: {exc}"
     return None
+
+
+def recorded_outputs(results_dir: Path, step: str) -> list[Path]:
+    """The files ``step`` recorded as its outputs in the manifest, in the order recorded
+    (for 'design': design.h5, or design.failed.h5 when the design failed); [] without a record."""
+    rec = read_manifest(Path(results_dir)).get(step)
+    outputs = rec.get("outputs") if isinstance(rec, dict) else None
+    return [Path(results_dir) / rel for rel in outputs] if isinstance(outputs, dict) else []

@@ -2,7 +2,12 @@
 
 This is an edge module: it touches spec files and result files and calls the pure core.  Whether
 a stored result still belongs to its inputs is decided by :mod:`dea_ic_cli.identity`; each step
-records what it was made from in the results folder's manifest.
+records what it was made from in the results folder's manifest.  The steps do not lock: their
+callers (the CLI commands, the batch runner) hold the results folder's lock
+(:func:`dea_ic_cli.workspace.experiment_lock`) around them.
+
+A design that does not produce a verified K is written to ``design.failed.h5``; ``design.h5``
+keeps the previous good design (if any), which ``simulate`` and ``report`` go on using, saying so.
 """
 
 from __future__ import annotations
@@ -14,8 +19,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .errors import InfeasibleError, NumericalError, SimulationAborted, SpecError, UsageError
-from .identity import check_design_for_spec, check_traces_for_design, record_step, report_key, simulation_key, spec_identity
+from .errors import InfeasibleError, NumericalError, ResultFileError, SimulationAborted, SpecError, StaleResultError, \
+    UsageError
+from .identity import (
+    SpecIdentity,
+    check_design_for_spec,
+    check_traces_for_design,
+    record_step,
+    report_key,
+    simulation_key,
+    spec_identity,
+)
 from .resources import check_run_memory
 from .spec import LoadedSpec, load_spec, parse_spec
 from .workspace import Experiment, experiment_for_spec
@@ -56,10 +70,12 @@ def check_model(loaded: LoadedSpec) -> None:
 
 
 def design_step(spec_path: Path, out: Path) -> tuple[LoadedSpec, Design, Experiment]:
-    """Design one spec and write its design.h5; returns (loaded, design, experiment).
+    """Design one spec; returns (loaded, design, experiment).
 
-    The model is built once, inside the synthesis, which also does the static analysis the
-    report draws (``Design.statics``).
+    A verified design is written to design.h5 (and an earlier design.failed.h5 is removed); any
+    other outcome (infeasible, numerically unsolved, verification failed) to design.failed.h5,
+    leaving design.h5, the previous good design, untouched.  The model is built once, inside the
+    synthesis, which also does the static analysis the report draws (``Design.statics``).
     """
     from .design.synthesis import design_from_spec
     from .io.hdf5 import write_design
@@ -69,9 +85,47 @@ def design_step(spec_path: Path, out: Path) -> tuple[LoadedSpec, Design, Experim
     exp = experiment_for_spec(loaded, out)
     with naming_spec(loaded):
         design = design_from_spec(loaded)
-    write_design(exp.design_path, loaded, inputs, design)
-    record_step(exp.results_dir, "design", inputs.design_key, [exp.design_path])
+    target = exp.design_path if design.designed else exp.failed_design_path
+    write_design(target, loaded, inputs, design)
+    record_step(exp.results_dir, "design", inputs.design_key, [target])
+    if design.designed:
+        try:
+            exp.failed_design_path.unlink(missing_ok=True)  # the failure it recorded is superseded
+        except OSError as exc:
+            log.warning("cannot remove %s: %s", exp.failed_design_path, exc.strerror or exc)
     return loaded, design, exp
+
+
+def failed_attempt(exp: Experiment, inputs: SpecIdentity) -> str | None:
+    """A note when the last design attempt of ``exp`` failed and design.h5 is an older good
+    design; None when there is no failed attempt.  Says whether the failure was for the spec as
+    it is now (``inputs``)."""
+    from .io.hdf5 import read_design
+
+    p = exp.failed_design_path
+    if not p.exists():
+        return None
+    try:
+        failed = read_design(p)
+    except ResultFileError:
+        return f"{p} (the last design attempt) is unreadable; design.h5 is the last good design"
+    same = (failed.inputs.values_sha256, failed.inputs.force_csv_sha256) == (inputs.values_sha256,
+                                                                           inputs.force_csv_sha256)
+    whose = "for the spec as it is now" if same else "for another version of the spec"
+    return (f"the last design attempt {whose} failed ({failed.design.status}, kept in {p.name}); "
+            f"{exp.design_path.name} holds the previous good design")
+
+
+def _check_design_inputs(exp: Experiment, inputs: SpecIdentity, recorded: SpecIdentity, label: str,
+                         force: bool) -> tuple[list[str], list[str]]:
+    """check_design_for_spec, with a failed later design attempt named in the error; returns
+    (how the spec differs from the design's, [the failed-attempt note])."""
+    note = failed_attempt(exp, inputs)
+    try:
+        chain = check_design_for_spec(inputs, recorded, label, force)
+    except StaleResultError as exc:
+        raise StaleResultError(f"{exc} ({note})" if note else str(exc)) from None
+    return chain, [note] if note else []
 
 
 def raise_for_design_status(status: str, advice: str, what: str = "design") -> None:
@@ -133,10 +187,11 @@ def simulate_step(exp: Experiment, out: Path, modes: list[str] | None = None, fo
     if not from_file:
         outcome.notes.append("spec file not found: using the spec text stored in design.h5")
     inputs = spec_identity(loaded)
-    chain = check_design_for_spec(inputs, df.inputs, str(loaded.path or loaded.name), force)
-    outcome.notes += chain
+    chain, failed_note = _check_design_inputs(exp, inputs, df.inputs, str(loaded.path or loaded.name), force)
+    outcome.notes += chain + failed_note
     design = df.design
     raise_for_design_status(design.status, design.advice, what=f"{exp.name}: stored design is")
+    require_certificate(exp.design_path, design)
     spec = loaded.spec
     run_modes = list(modes or spec.simulation.modes)
     check_run_memory(loaded, run_modes)
@@ -159,6 +214,17 @@ def simulate_step(exp: Experiment, out: Path, modes: list[str] | None = None, fo
             outcome.statuses[mode] = (res.status, res.message, res.wall_s, res.t_end_s)
     record_step(exp.results_dir, "simulate", simulation_key(inputs, df.design_sha256, run_modes), [exp.traces_path])
     return outcome
+
+
+def require_certificate(path: Path, design: Design) -> None:
+    """NumericalError (exit 4) unless the cheap checks of the stored certificate pass
+    (:func:`dea_ic_cli.design.integrity.stored_certificate_checks`): run before a stored K is run."""
+    from .design.integrity import stored_certificate_checks
+
+    failed = [c for c in stored_certificate_checks(design) if not c.passed]
+    if failed:
+        raise NumericalError(f"{path}: the stored certificate does not verify ({failed[0].describe()}): the K it "
+                             f"holds is not run; rerun 'dea-ic design'")
 
 
 REGION_SAMPLE_S = 1e-3
@@ -307,18 +373,23 @@ def report_step(exp: Experiment, force: bool = False) -> ReportOutcome:
     from .io.hdf5 import read_design, read_traces
 
     if not exp.design_path.exists():
-        raise UsageError(f"{exp.results_dir}: no design.h5: run 'dea-ic design SPEC' first")
+        extra = " (the last design attempt failed: see design.failed.h5)" if exp.failed_design_path.exists() else ""
+        raise UsageError(f"{exp.results_dir}: no design.h5{extra}: run 'dea-ic design SPEC' first")
     df = read_design(exp.design_path)
     notes: list[str] = []
     spec_path = exp.spec_path or (Path(df.spec.source_path) if df.spec.source_path else None)
     if spec_path is not None and spec_path.exists():
-        notes += check_design_for_spec(spec_identity(load_spec(spec_path)), df.inputs, str(spec_path), force)
+        chain, failed_note = _check_design_inputs(exp, spec_identity(load_spec(spec_path)), df.inputs, str(spec_path),
+                                                  force)
+        notes += chain + failed_note
+    # every check before the first figure is written: a stale or damaged traces.h5 leaves the figures as they were
+    tf = read_traces(exp.traces_path) if exp.traces_path.exists() else None
+    if tf is not None:
+        notes += check_traces_for_design(exp.name, df, tf, force)
     paths = list(design_figures(df.design, df.name, exp.figures_dir))
-    if not exp.traces_path.exists():
+    if tf is None:
         raise UsageError(f"{exp.name}: design figures written to {exp.figures_dir}, but there is no traces.h5: "
                          f"run 'dea-ic simulate' first for the traces and the run figures")
-    tf = read_traces(exp.traces_path)
-    notes += check_traces_for_design(exp.name, df, tf, force)
     paths += list(simulation_figures(tf.design, tf.runs, tf.metrics, tf.name, exp.figures_dir))
     sim_key = simulation_key(tf.inputs, tf.design_sha256, list(tf.runs))
     record_step(exp.results_dir, "report", report_key(df.design_sha256, sim_key), paths)

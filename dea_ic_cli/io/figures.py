@@ -27,7 +27,7 @@ from ..design.synthesis import Design
 from ..design.verify import Verification
 from ..model.statics import Statics
 from ..sim.trace import Metrics, RunStatus, Trace
-from ..workspace import atomic_output
+from ..workspace import atomic_output, write_error
 
 log = logging.getLogger(__name__)
 
@@ -56,9 +56,14 @@ def _label(text: str, unit: str | None) -> str:
 
 
 def _save(fig, path: Path) -> Path:
-    with atomic_output(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=DPI)
-    plt.close(fig)
+    try:
+        with atomic_output(path) as tmp:
+            try:
+                fig.savefig(tmp, format="png", dpi=DPI)
+            except OSError as exc:  # full disk, read-only folder, ...: one line, exit 8
+                raise write_error(path, exc) from None
+    finally:
+        plt.close(fig)
     log.info("wrote %s", path)
     return path
 

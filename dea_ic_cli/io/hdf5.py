@@ -15,16 +15,27 @@ the declarations of the core dataclasses (``docs/hdf5.md`` is generated from the
 Every write is atomic: the file is built under a temporary name in the target directory
 (``.<name>.tmp-<pid>``) and moved into place with :func:`os.replace` only after it was closed,
 so an interrupted or failing write never leaves a half-written result, and the previous file
-stays untouched.  Reading a missing, corrupt, foreign or older-format file raises
-:class:`~dea_ic_cli.errors.ResultFileError` with a one-line message naming the file.
+stays untouched.  HDF5 writes through :class:`GuardedFile` (h5py's file-object driver): a write
+the disk refuses (no space left, ...) is remembered and HDF5 is never shown a failed write
+(HDF5 2.0 crashes the process closing a file whose writes failed); the writer then raises
+:class:`~dea_ic_cli.errors.WriteError` (exit 8) and removes the temporary file.
+
+Reading checks what it reads: a missing, corrupt, foreign or older-format file, an entry that is
+missing, of the wrong kind or type, an array whose shape disagrees with its declaration or with
+the arrays it shares a dimension with (:mod:`.mapper`), a design that is not internally
+consistent (:func:`dea_ic_cli.design.integrity.structural_findings`) or whose values do not
+match its content hash, and runs with missing, short or non-increasing samples all raise
+:class:`~dea_ic_cli.errors.ResultFileError` (exit 6) with one line naming the file and the entry.
 """
 
 from __future__ import annotations
 
+import errno
 import importlib.metadata
+import io
 import logging
-from collections.abc import Iterator
-from contextlib import contextmanager
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -34,12 +45,13 @@ import h5py
 import numpy as np
 
 from ..declare import declaration, declared
+from ..design.integrity import structural_findings
 from ..design.synthesis import Design
-from ..errors import ResultFileError
+from ..errors import DeaIcError, ResultFileError
 from ..identity import SpecIdentity, content_sha256, file_sha256, resolved_spec_json, sha256_text
 from ..sim.trace import SIGNALS, Metrics, Trace, emit
 from ..spec import LoadedSpec
-from ..workspace import atomic_output
+from ..workspace import atomic_output, write_error
 from . import mapper
 
 log = logging.getLogger(__name__)
@@ -182,6 +194,136 @@ def _write_header(h5: h5py.File, obj: Any, upto: str) -> None:
     mapper.write(h5, obj, skip=tuple(names[names.index(upto):]))
 
 
+def _write_bytes(fh: io.FileIO, data: memoryview) -> int:
+    """The one low-level write of every HDF5 result file (tests replace it to inject faults)."""
+    return fh.write(data) or 0
+
+
+class GuardedFile(io.RawIOBase):
+    """The file object HDF5 writes a result through (h5py's ``fileobj`` driver).
+
+    The first OSError of a write (no space left, quota, file-size limit, I/O error) is kept in
+    :attr:`error`; from then on writes are discarded and reads return zeros, so that HDF5 never
+    sees a failed write and closes the file normally: HDF5 2.0 crashes the process (SIGSEGV)
+    when it closes a file whose writes failed.  The writer checks :attr:`error` and raises
+    :class:`~dea_ic_cli.errors.WriteError`; the temporary file is then removed.  Unbuffered, so
+    that every failure happens in :meth:`write`.
+    """
+
+    def __init__(self, path: str | Path):
+        super().__init__()
+        self._fh = open(path, "w+b", buffering=0)
+        self.error: OSError | None = None
+        self._pos = 0
+        self._size = 0
+
+    def readable(self) -> bool:
+        return True
+
+    def writable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        base = {io.SEEK_SET: 0, io.SEEK_CUR: self._pos, io.SEEK_END: self._size}[whence]
+        self._pos = base + offset
+        return self._pos
+
+    def tell(self) -> int:
+        return self._pos
+
+    def readinto(self, buffer) -> int:
+        mv = memoryview(buffer).cast("B")
+        n = 0
+        if self.error is None:
+            self._fh.seek(self._pos)
+            n = self._fh.readinto(mv) or 0
+        mv[n:] = bytes(len(mv) - n)  # beyond what reached the disk: zeros, as past the end of a file
+        self._pos += len(mv)
+        return len(mv)
+
+    def write(self, data) -> int:
+        mv = memoryview(data).cast("B")
+        if self.error is None:
+            try:
+                self._fh.seek(self._pos)
+                done = 0
+                while done < len(mv):  # a short write is retried: the retry reports why
+                    k = _write_bytes(self._fh, mv[done:])
+                    if k <= 0:
+                        raise OSError(errno.EIO, "the write made no progress")
+                    done += k
+            except OSError as exc:
+                self.error = exc
+                log.debug("write refused at byte %d: %s", self._pos, exc)
+        self._pos += len(mv)
+        self._size = max(self._size, self._pos)
+        return len(mv)
+
+    def truncate(self, size: int | None = None) -> int:
+        size = self._pos if size is None else int(size)
+        if self.error is None:
+            try:
+                self._fh.truncate(size)
+            except OSError as exc:
+                self.error = exc
+        self._size = size
+        return size
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        if not self.closed:
+            try:
+                self._fh.close()
+            except OSError as exc:
+                self.error = self.error or exc
+        super().close()
+
+
+@contextmanager
+def _h5_created(path: Path) -> Iterator[tuple[h5py.File, Callable[[], None]]]:
+    """A new HDF5 file for ``path``: written under its temporary name through a
+    :class:`GuardedFile`, renamed into place when the block succeeds.
+
+    Yields (file, check); ``check()`` raises WriteError as soon as a write was refused (the
+    streaming sink calls it after each chunk, so that a long run stops when the disk is full).
+    Any failure of the block after a refused write is reported as that WriteError.
+    """
+    with atomic_output(path) as tmp:
+        try:
+            guard = GuardedFile(tmp)
+        except OSError as exc:
+            raise write_error(path, exc) from None
+
+        def check() -> None:
+            if guard.error is not None:
+                raise write_error(path, guard.error)
+
+        try:
+            h5 = h5py.File(guard, "w", track_order=True)
+        except BaseException:
+            guard.close()
+            raise
+        try:
+            yield h5, check
+        except BaseException as exc:
+            for close in (h5.close, guard.close):
+                try:
+                    close()
+                except Exception:  # already failing: the first error is the one to report
+                    pass
+            if guard.error is not None and isinstance(exc, Exception) and not isinstance(exc, DeaIcError):
+                raise write_error(path, guard.error) from None
+            raise
+        h5.close()
+        guard.close()
+        check()
+
+
 # ---------------------------------------------------------------------------------------------
 # design.h5
 # ---------------------------------------------------------------------------------------------
@@ -206,7 +348,7 @@ def write_design(path: str | Path, loaded: LoadedSpec, inputs: SpecIdentity, des
     path = Path(path)
     obj = DesignFile(format=FORMAT_DESIGN, format_version=FORMAT_VERSION, provenance=provenance_now(),
                      spec=spec_record(loaded), inputs=inputs, design_sha256=content_sha256(design), design=design)
-    with atomic_output(path) as tmp, h5py.File(tmp, "w", track_order=True) as h5:
+    with _h5_created(path) as (h5, _):
         mapper.write(h5, obj)
     log.info("wrote %s (%s)", path, design.status)
     return path
@@ -224,10 +366,12 @@ class H5TraceSink:
     one chunk, whatever the length of the run.
     """
 
-    def __init__(self, runs: h5py.Group, dtype: Any = np.float64, chunk_samples: int = TRACE_CHUNK_SAMPLES):
+    def __init__(self, runs: h5py.Group, dtype: Any = np.float64, chunk_samples: int = TRACE_CHUNK_SAMPLES,
+                 check: Callable[[], None] | None = None):
         self._runs = runs
         self._dtype = np.dtype(dtype)
         self._chunk = int(chunk_samples)
+        self._check = check or (lambda: None)
         self._group: h5py.Group | None = None
         self._names: tuple[str, ...] = ()
         self.n_samples = 0
@@ -263,12 +407,17 @@ class H5TraceSink:
         n0, n1 = self.n_samples, self.n_samples + t.size
         if set(columns) != set(self._names):
             raise ValueError(f"chunk has columns {sorted(columns)}, the run began with {sorted(self._names)}")
-        for name, data, target in [("time_s", t, g["time_s"])] + [(n, columns[n], g["signals"][n]) for n in self._names]:
-            arr = np.asarray(data).reshape(-1)
-            if arr.size != t.size:
-                raise ValueError(f"chunk column {name!r} has {arr.size} samples, time_s has {t.size}")
-            target.resize((n1,))
-            target[n0:n1] = arr
+        for name in self._names:
+            if np.size(columns[name]) != t.size:
+                raise ValueError(f"chunk column {name!r} has {np.size(columns[name])} samples, time_s has {t.size}")
+        try:
+            for data, target in [(t, g["time_s"])] + [(columns[n], g["signals"][n]) for n in self._names]:
+                target.resize((n1,))
+                target[n0:n1] = np.asarray(data).reshape(-1)
+        except (OSError, RuntimeError):
+            self._check()  # a write the disk refused: WriteError, not HDF5's consequence of it
+            raise
+        self._check()
         self.n_samples = n1
 
     def end(self, status: str, message: str) -> None:
@@ -317,44 +466,31 @@ class TracesWriter:
                                storage_dtype=storage_dtype, stale_chain=stale_chain, design=design, runs={},
                                metrics={})
         self._dtype = STORAGE_DTYPES[storage_dtype]
-        self._atomic: Any = None
+        self._stack = ExitStack()
         self._h5: h5py.File | None = None
         self.sink: H5TraceSink
 
     def __enter__(self) -> TracesWriter:
-        self._atomic = atomic_output(self.path)
-        tmp = self._atomic.__enter__()
+        self._stack = ExitStack()
         try:
-            self._h5 = h5py.File(tmp, "w", track_order=True)
+            self._h5, check = self._stack.enter_context(_h5_created(self.path))
             _write_header(self._h5, self._obj, upto="runs")
             runs = self._h5.create_group("runs", track_order=True)
             runs.attrs["description"] = declaration(TracesFile, "runs")["description"]
             met = self._h5.create_group("metrics", track_order=True)
             met.attrs["description"] = declaration(TracesFile, "metrics")["description"]
-            self.sink = H5TraceSink(runs, self._dtype)
+            self.sink = H5TraceSink(runs, self._dtype, check=check)
         except BaseException as exc:
-            self._close()
-            self._atomic.__exit__(type(exc), exc, exc.__traceback__)
-            raise
+            if not self._stack.__exit__(type(exc), exc, exc.__traceback__):
+                raise
         return self
 
-    def _close(self) -> None:
-        if self._h5 is not None:
-            self._h5.close()
-            self._h5 = None
-
     def __exit__(self, et, ev, tb) -> bool:
-        self._close()
+        self._h5 = None
+        suppressed = self._stack.__exit__(et, ev, tb)
         if et is None:
-            self._atomic.__exit__(None, None, None)
             log.info("wrote %s", self.path)
-        else:
-            try:
-                self._atomic.__exit__(et, ev, tb)
-            except BaseException as exc:
-                if exc is not ev:
-                    raise
-        return False
+        return bool(suppressed)
 
     def finish_run(self, trace: Trace, metrics: Metrics | None) -> None:
         """Store the fields of ``trace`` other than its samples (streamed through :attr:`sink`)
@@ -384,34 +520,62 @@ def write_traces(path: str | Path, loaded: LoadedSpec, inputs: SpecIdentity, des
 # ---------------------------------------------------------------------------------------------
 @contextmanager
 def _open(path: str | Path, fmt: str) -> Iterator[h5py.File]:
+    """Open a result file of format ``fmt`` for reading; every problem with it, inside the block
+    too, becomes a one-line ResultFileError naming the file (and the entry, where known)."""
     path = Path(path)
     if not path.exists():
         raise ResultFileError(f"{path}: no such file")
+    if not path.is_file():
+        raise ResultFileError(f"{path}: not a file")
     try:
         h5 = h5py.File(path, "r")
-    except OSError:
-        raise ResultFileError(f"{path}: not an HDF5 file (or corrupt)") from None
+    except OSError as exc:
+        raise ResultFileError(f"{path}: not an HDF5 file, or a damaged one ({mapper._first_line(exc)})") from None
     with h5:
-        got = mapper._text(h5.attrs.get("format", ""))
-        if got == "dea-ic/simulation":
-            raise ResultFileError(f"{path}: a simulation.h5 of results format 1; dea-ic now writes traces.h5 "
-                                  f"only: rerun 'dea-ic simulate'")
-        if got != fmt:
-            raise ResultFileError(f"{path}: format is {got or 'missing'!r}, expected {fmt!r}")
-        version = int(h5.attrs.get("format_version", 0))
-        if version < FORMAT_VERSION:
-            step = "design SPEC" if fmt == FORMAT_DESIGN else "simulate"
-            raise ResultFileError(f"{path}: results format {version} (written by an older dea-ic) is not read by "
-                                  f"this version (format {FORMAT_VERSION}); rerun 'dea-ic {step}'")
-        if version > FORMAT_VERSION:
-            raise ResultFileError(f"{path}: format_version {version} is newer than this dea-ic reads "
-                                  f"({FORMAT_VERSION}); update dea-ic")
         try:
+            _check_format(h5, path, fmt)
             yield h5
         except ResultFileError:
             raise
-        except (KeyError, ValueError, TypeError, OSError) as exc:  # MappingError is a ValueError
-            raise ResultFileError(f"{path}: unreadable entry ({exc})") from None
+        except mapper.MappingError as exc:
+            raise ResultFileError(f"{path}: {exc}") from None
+        except mapper.READ_ERRORS as exc:
+            raise ResultFileError(f"{path}: unreadable entry ({mapper._first_line(exc)})") from None
+
+
+def _check_format(h5: h5py.File, path: Path, fmt: str) -> None:
+    if "format" not in h5.attrs:
+        raise ResultFileError(f"{path}: attribute /format is missing (not a dea-ic results file)")
+    got = mapper._read_scalar(h5.attrs["format"], str, "/format")
+    if got == "dea-ic/simulation":
+        raise ResultFileError(f"{path}: a simulation.h5 of results format 1; dea-ic now writes traces.h5 "
+                              f"only: rerun 'dea-ic simulate'")
+    if got != fmt:
+        raise ResultFileError(f"{path}: format is {got!r}, expected {fmt!r}")
+    if "format_version" not in h5.attrs:
+        raise ResultFileError(f"{path}: attribute /format_version is missing")
+    version = mapper.read_int(h5.attrs["format_version"], "/format_version")
+    if version < FORMAT_VERSION:
+        step = "design SPEC" if fmt == FORMAT_DESIGN else "simulate"
+        raise ResultFileError(f"{path}: results format {version} (written by an older dea-ic) is not read by "
+                              f"this version (format {FORMAT_VERSION}); rerun 'dea-ic {step}'")
+    if version > FORMAT_VERSION:
+        raise ResultFileError(f"{path}: format_version {version} is newer than this dea-ic reads "
+                              f"({FORMAT_VERSION}); update dea-ic")
+
+
+def _check_design(path: Path, spec: SpecRecord, design: Design, design_sha256: str, step: str = "design") -> None:
+    """ResultFileError for a stored spec text or design that is inconsistent or does not match its hash."""
+    if sha256_text(spec.text) != spec.text_sha256:
+        raise ResultFileError(f"{path}: /spec/text does not match /spec/text_sha256 (damaged file); rerun 'dea-ic {step}'")
+    findings = structural_findings(design)
+    if findings:
+        f = findings[0]
+        more = f" (and {len(findings) - 1} more problems)" if len(findings) > 1 else ""
+        raise ResultFileError(f"{path}: /design/{f.entry} {f.message}{more}; rerun 'dea-ic {step}'")
+    if content_sha256(design) != design_sha256:
+        raise ResultFileError(f"{path}: the stored design does not match its content hash /design_sha256 (damaged "
+                              f"file); rerun 'dea-ic {step}'")
 
 
 def read_design(path: str | Path) -> DesignFile:
@@ -420,31 +584,59 @@ def read_design(path: str | Path) -> DesignFile:
     Raises
     ------
     ResultFileError
-        Missing file, not HDF5, another format or version, a required entry absent, or values that
-        no longer match their recorded content hash (a damaged file).
+        Missing file, not HDF5, another format or version, a required entry absent or of the
+        wrong type or shape, a design that is not internally consistent, or values that no longer
+        match their recorded content hash (a damaged file).
     """
     path = Path(path)
     with _open(path, FORMAT_DESIGN) as h5:
         df = mapper.read(h5, DesignFile, extra=dict(path=path, file_sha256=file_sha256(path)))
-    if content_sha256(df.design) != df.design_sha256:
-        raise ResultFileError(f"{path}: the stored design does not match its content hash (damaged file); "
-                              f"rerun 'dea-ic design'")
+    _check_design(path, df.spec, df.design, df.design_sha256)
     return df
 
 
+def _check_runs(path: Path, tf: TracesFile) -> None:
+    if not tf.runs:
+        raise ResultFileError(f"{path}: /runs holds no run; rerun 'dea-ic simulate'")
+    for mode, run in tf.runs.items():
+        where = f"{path}: /runs/{mode}"
+        if run.mode != mode:
+            raise ResultFileError(f"{where} says it is run {run.mode!r}; rerun 'dea-ic simulate'")
+        t = run.time_s
+        if t.size == 0:
+            raise ResultFileError(f"{where}/time_s holds no sample; rerun 'dea-ic simulate'")
+        if t.dtype.kind not in "fiu" or not np.all(np.isfinite(t)) or not np.all(np.diff(t) > 0):
+            raise ResultFileError(f"{where}/time_s is not a finite, increasing time axis; rerun 'dea-ic simulate'")
+    for mode in tf.metrics:
+        if mode not in tf.runs:
+            raise ResultFileError(f"{path}: /metrics/{mode} belongs to no run in /runs; rerun 'dea-ic simulate'")
+
+
 def read_traces(path: str | Path) -> TracesFile:
-    """Read a traces.h5 written by :class:`TracesWriter` (every run, every signal)."""
+    """Read a traces.h5 written by :class:`TracesWriter` (every run, every signal).
+
+    Raises
+    ------
+    ResultFileError
+        As :func:`read_design` for the file and the design it holds; also a run without samples,
+        with a signal missing or shorter than its time axis, or a time axis that is not increasing.
+    """
     path = Path(path)
     with _open(path, FORMAT_TRACES) as h5:
-        return mapper.read(h5, TracesFile, extra=dict(path=path, file_sha256=file_sha256(path)))
+        tf = mapper.read(h5, TracesFile, extra=dict(path=path, file_sha256=file_sha256(path)))
+    _check_design(path, tf.spec, tf.design, tf.design_sha256, step="simulate")
+    _check_runs(path, tf)
+    return tf
 
 
 def read_metrics(path: str | Path) -> dict[str, Metrics]:
     """Only the metrics of a traces.h5 (no signal is loaded)."""
     path = Path(path)
     with _open(path, FORMAT_TRACES) as h5:
-        g = h5["metrics"]
-        return {mode: mapper.read(g[mode], Metrics) for mode in g}
+        if "metrics" not in h5:
+            raise mapper.MappingError("missing /metrics")
+        g = mapper._subgroup(h5, "metrics", "/metrics")
+        return {mode: mapper.read(mapper._subgroup(g, mode, f"/metrics/{mode}"), Metrics) for mode in g}
 
 
 # ---------------------------------------------------------------------------------------------

@@ -275,19 +275,53 @@ def write(group: h5py.Group, obj: Any, skip: tuple[str, ...] = ()) -> None:
 # ---------------------------------------------------------------------------------------------
 # Reading
 # ---------------------------------------------------------------------------------------------
-def _read_scalar(v: Any, tp: Any, where: str) -> Any:
-    if isinstance(tp, type) and issubclass(tp, Enum):
+def _text_value(v: Any, where: str) -> str:
+    if isinstance(v, bytes):
         try:
-            return tp(_text(v))
+            return v.decode("utf-8")
+        except UnicodeDecodeError:
+            raise MappingError(f"{where}: not UTF-8 text") from None
+    if isinstance(v, str):
+        return v
+    raise MappingError(f"{where}: {_short(v)} is not a string")
+
+
+def _short(v: Any) -> str:
+    text = repr(v.item() if isinstance(v, np.ndarray) and v.size == 1 else v)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _read_scalar(v: Any, tp: Any, where: str) -> Any:
+    """A stored attribute (or table cell) as ``tp``; MappingError if it is of another kind
+    (a string where a number belongs, 2.5 where an integer belongs, an array, ...)."""
+    if isinstance(v, np.ndarray):
+        if v.shape != ():
+            raise MappingError(f"{where}: an array of shape {v.shape} where a single value belongs")
+        v = v[()]
+    if isinstance(tp, type) and issubclass(tp, Enum):
+        text = _text_value(v, where)
+        try:
+            return tp(text)
         except ValueError:
-            raise MappingError(f"{where}: {_text(v)!r} is not one of {', '.join(m.value for m in tp)}") from None
+            raise MappingError(f"{where}: {text!r} is not one of {', '.join(m.value for m in tp)}") from None
+    if tp is str:
+        return _text_value(v, where)
     if tp is bool:
-        return bool(v)
+        if isinstance(v, (bool, np.bool_)) or (isinstance(v, (int, np.integer)) and int(v) in (0, 1)):
+            return bool(v)
+        raise MappingError(f"{where}: {_short(v)} is not a boolean")
+    if isinstance(v, (bool, np.bool_, str, bytes)) or not isinstance(v, (int, float, np.integer, np.floating)):
+        raise MappingError(f"{where}: {_short(v)} is not {'an integer' if tp is int else 'a number'}")
     if tp is int:
-        return int(v)
-    if tp is float:
-        return float(v)
-    return _text(v)
+        if isinstance(v, (int, np.integer)):
+            return int(v)
+        raise MappingError(f"{where}: {_short(v)} is not an integer")
+    return float(v)
+
+
+def read_int(v: Any, where: str) -> int:
+    """An integer attribute (``format_version``, ...); MappingError naming ``where`` otherwise."""
+    return _read_scalar(v, int, where)
 
 
 def _missing(f: dataclasses.Field, k: _Kind, where: str) -> Any:
@@ -314,41 +348,117 @@ def _subgroup(group: h5py.Group, name: str, where: str) -> h5py.Group:
     return obj
 
 
+NUMERIC_KINDS = "biufc"
+"""numpy dtype kinds an array field may be stored as (bool, integers, floats, complex)."""
+
+
+def _numbers(ds: h5py.Dataset, where: str) -> np.ndarray:
+    """The values of a dataset that must hold numbers (not strings, not a compound table)."""
+    if ds.dtype.kind not in NUMERIC_KINDS:
+        what = "strings" if ds.dtype.kind in "OSU" else f"values of type {ds.dtype}"
+        raise MappingError(f"{where} holds {what}, numbers are expected")
+    return np.asarray(ds[()])
+
+
+def _parse_shape(text: str) -> tuple[int | str, ...] | None:
+    """A declared shape, e.g. "(N, n_a, n_a)" -> ('N', 'n_a', 'n_a'), "(1, 1)" -> (1, 1),
+    "(n,) each" -> ('n',); None for a shape that cannot be parsed (documentation only)."""
+    text = text.strip().removesuffix("each").strip()
+    if not (text.startswith("(") and text.endswith(")")):
+        return None
+    dims: list[int | str] = []
+    for tok in (t.strip() for t in text[1:-1].split(",")):
+        if not tok:
+            continue
+        if tok.isdigit():
+            dims.append(int(tok))
+        elif tok.replace("_", "").isalnum() and not tok[0].isdigit():
+            dims.append(tok)
+        else:
+            return None
+    return tuple(dims)
+
+
+Dims = dict[str, tuple[int, str]]
+"""Sizes of the shape symbols met so far while reading: symbol -> (size, entry that set it)."""
+
+
+def _check_shape(shape: tuple[int, ...], declared_shape: str, where: str, dims: Dims) -> None:
+    """MappingError unless ``shape`` has the declared rank, literal sizes and the same size for a
+    symbol as every earlier entry of the same object (N of the design grid, n of a run, ...)."""
+    spec = _parse_shape(declared_shape)
+    if spec is None:
+        return
+    if len(shape) != len(spec):
+        raise MappingError(f"{where} has shape {shape}, {declared_shape.removesuffix(' each')} is declared")
+    for axis, (size, sym) in enumerate(zip(shape, spec)):
+        if isinstance(sym, int):
+            if size != sym:
+                raise MappingError(f"{where} has shape {shape}, {declared_shape} is declared")
+        elif sym in dims and dims[sym][0] != size:
+            size0, first = dims[sym]
+            raise MappingError(f"{where} has {sym} = {size} (axis {axis} of shape {shape}), but {first} has "
+                               f"{sym} = {size0}")
+        else:
+            dims.setdefault(sym, (size, where))
+
+
 def _read_table(ds: h5py.Dataset, cls: type, where: str) -> tuple:
+    names = ds.dtype.names or ()
+    if not names:
+        raise MappingError(f"{where} is not a table (a compound dataset with one column per field)")
+    if ds.ndim != 1:
+        raise MappingError(f"{where} has shape {ds.shape}, one row per entry (n,) is expected")
     data = ds[()]
     cols = _fields(cls)
-    names = data.dtype.names or ()
     for f, k in cols:
         if f.name not in names and f.default is dataclasses.MISSING and not k.optional:
             raise MappingError(f"{where}: missing column {f.name!r}")
     out = []
-    for row in data:
+    for i, row in enumerate(data):
         kw = {}
         for f, k in cols:
             if f.name not in names:
                 kw[f.name] = _missing(f, k, f"{where} column {f.name}")
                 continue
             v = row[f.name]
-            if k.optional and k.tp is float and np.isnan(v):
+            if k.optional and k.tp is float and isinstance(v, (float, np.floating)) and np.isnan(v):
                 kw[f.name] = None
             else:
-                kw[f.name] = _read_scalar(v, k.tp, f"{where} column {f.name}")
+                kw[f.name] = _read_scalar(v, k.tp, f"{where}[{i}] column {f.name}")
         out.append(cls(**kw))
     return tuple(out)
 
 
+READ_ERRORS = (KeyError, TypeError, ValueError, OSError, RuntimeError, IndexError)
+"""What h5py raises for a damaged file (a dangling link, an unreadable chunk, a corrupt heap)."""
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return (text[0] if text else type(exc).__name__)[:200]
+
+
 def read(group: h5py.Group, cls: type, extra: dict[str, Any] | None = None,
-         skip: tuple[str, ...] = ()) -> Any:
+         skip: tuple[str, ...] = (), dims: Dims | None = None) -> Any:
     """Read an instance of dataclass ``cls`` from ``group`` (written by :func:`write`).
 
     ``extra`` supplies fields that are not stored (``stored=False``); ``skip`` leaves stored
     fields unread (they get their default, or None when optional: for partial reads).
 
+    What is read is checked against the declarations: attributes have the declared type (an
+    integer is an integer, a string a string), arrays hold numbers, have the declared rank and
+    literal sizes, and every shape symbol (``N``, ``n_m``, ...) has one size throughout the
+    object and the objects nested in it (``dims``; each entry of a dict of groups, such as one
+    run, starts afresh); a dict of arrays with declared ``items`` holds every item.
+
     Raises
     ------
     MappingError
-        A required entry is missing or of the wrong kind (the message names its HDF5 path).
+        A required entry is missing, of the wrong kind, type or shape, or cannot be read from a
+        damaged file; the message names its HDF5 path.
     """
+    dims = {} if dims is None else dims
     kw: dict[str, Any] = dict(extra or {})
     base = group.name.rstrip("/")
     for f, k in _fields(cls):
@@ -357,38 +467,64 @@ def read(group: h5py.Group, cls: type, extra: dict[str, Any] | None = None,
         if name in skip:
             kw[name] = _missing(f, dataclasses.replace(k, optional=True), where)
             continue
-        if k.kind in ("scalar", "strings"):
-            if name not in group.attrs:
-                kw[name] = _missing(f, k, f"attribute {name!r} of {base or '/'}")
-                continue
-            v = group.attrs[name]
-            if k.kind == "strings":
-                kw[name] = tuple(_text(x) for x in np.atleast_1d(v)) if np.size(v) else ()
-            else:
-                kw[name] = _read_scalar(v, k.tp, where)
-            continue
-        if name not in group:
-            kw[name] = _missing(f, k, where)
-            continue
-        if k.kind == "dataclass":
-            kw[name] = read(_subgroup(group, name, where), k.tp)
-        elif k.kind == "array":
-            kw[name] = np.asarray(_dataset(group, name, where)[()])
-        elif k.kind == "floats":
-            kw[name] = tuple(float(x) for x in np.asarray(_dataset(group, name, where)[()]).reshape(-1))
-        elif k.kind == "table":
-            kw[name] = _read_table(_dataset(group, name, where), k.tp, where)
-        elif k.kind == "arrays":
-            g = _subgroup(group, name, where)
-            kw[name] = {key: np.asarray(_dataset(g, key, f"{where}/{key}")[()]) for key in g}
-        elif k.kind == "attrs":
-            g = _subgroup(group, name, where)
-            kw[name] = {key: _read_scalar(v, k.tp, f"{where}.{key}") for key, v in g.attrs.items()
-                        if key not in RESERVED_ATTRS}
-        elif k.kind == "groups":
-            g = _subgroup(group, name, where)
-            kw[name] = {key: read(_subgroup(g, key, f"{where}/{key}"), k.tp) for key in g}
-    return cls(**kw)
+        try:
+            kw[name] = _read_field(group, f, k, where, dims)
+        except MappingError:
+            raise
+        except READ_ERRORS as exc:
+            raise MappingError(f"{where}: cannot be read ({_first_line(exc)})") from None
+    try:
+        return cls(**kw)
+    except (TypeError, ValueError) as exc:
+        raise MappingError(f"{base or '/'}: not a valid {cls.__name__} ({_first_line(exc)})") from None
+
+
+def _read_field(group: h5py.Group, f: dataclasses.Field, k: _Kind, where: str, dims: Dims) -> Any:
+    name, base = f.name, group.name.rstrip("/")
+    meta = _meta(f)
+    if k.kind in ("scalar", "strings"):
+        if name not in group.attrs:
+            return _missing(f, k, f"attribute {name!r} of {base or '/'}")
+        v = group.attrs[name]
+        if k.kind == "strings":
+            items = np.atleast_1d(v) if np.size(v) else ()
+            return tuple(_text_value(x, f"{where}[{i}]") for i, x in enumerate(items))
+        return _read_scalar(v, k.tp, where)
+    if name not in group:
+        return _missing(f, k, where)
+    if k.kind == "dataclass":
+        return read(_subgroup(group, name, where), k.tp, dims=dims)
+    if k.kind == "array":
+        arr = _numbers(_dataset(group, name, where), where)
+        _check_shape(arr.shape, str(meta.get("shape", "")), where, dims)
+        return arr
+    if k.kind == "floats":
+        arr = _numbers(_dataset(group, name, where), where)
+        if arr.ndim != 1 or arr.dtype.kind == "c":
+            raise MappingError(f"{where} has shape {arr.shape} ({arr.dtype}), a list of real numbers is expected")
+        _check_shape(arr.shape, str(meta.get("shape", "")), where, dims)
+        return tuple(float(x) for x in arr)
+    if k.kind == "table":
+        return _read_table(_dataset(group, name, where), k.tp, where)
+    if k.kind == "arrays":
+        g = _subgroup(group, name, where)
+        missing = [key for key in (meta.get("items") or {}) if key not in g]
+        if missing:
+            raise MappingError(f"missing {where}/{missing[0]}" + (f" (and {len(missing) - 1} more)" if len(missing) > 1
+                                                                  else ""))
+        out = {}
+        for key in g:
+            arr = _numbers(_dataset(g, key, f"{where}/{key}"), f"{where}/{key}")
+            _check_shape(arr.shape, str(meta.get("shape", "")), f"{where}/{key}", dims)
+            out[key] = arr
+        return out
+    if k.kind == "attrs":
+        g = _subgroup(group, name, where)
+        return {key: _read_scalar(v, k.tp, f"{where}.{key}") for key, v in g.attrs.items() if key not in RESERVED_ATTRS}
+    if k.kind == "groups":
+        g = _subgroup(group, name, where)
+        return {key: read(_subgroup(g, key, f"{where}/{key}"), k.tp, dims={}) for key in g}
+    raise TypeError(k.kind)  # pragma: no cover - _classify knows no other kinds
 
 
 # ---------------------------------------------------------------------------------------------

@@ -180,7 +180,7 @@ class Statics:
         "interval", shape="(n_b, 2)"))
     unstable_band_vmax_mm: np.ndarray = field(metadata=declared(
         "mm", "intervals (y_start, y_end) where the v_max static curve rises with y, axis 0 = interval",
-        shape="(n_b, 2)"))
+        shape="(n_c, 2)"))
     profile_kind: str = field(metadata=declared("-", "desired behaviour: linear, softening, stiffening or msd", "(8)"))
     k_star_N_per_mm: float = field(metadata=declared("N/mm", "desired stiffness k* at y0*", "(2), (9)"))
     y0_star_mm: float = field(metadata=declared("mm", "desired displacement at zero force", "(2)"))
