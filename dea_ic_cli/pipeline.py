@@ -134,9 +134,10 @@ def raise_for_design_status(status: str, advice: str, what: str = "design") -> N
 
     if status == DesignStatus.DESIGNED:
         return
+    tail = f": {advice}" if advice else ""
     if status == DesignStatus.INFEASIBLE:
-        raise InfeasibleError(f"{what} infeasible: {advice}")
-    raise NumericalError(f"{what} {status.replace('_', ' ')}: {advice}")
+        raise InfeasibleError(f"{what} infeasible{tail}")
+    raise NumericalError(f"{what} {status.replace('_', ' ')}{tail}")
 
 
 def spec_for(exp: Experiment, stored: DesignFile | None) -> tuple[LoadedSpec, bool]:
@@ -223,8 +224,9 @@ def require_certificate(path: Path, design: Design) -> None:
 
     failed = [c for c in stored_certificate_checks(design) if not c.passed]
     if failed:
-        raise NumericalError(f"{path}: the stored certificate does not verify ({failed[0].describe()}): the K it "
-                             f"holds is not run; rerun 'dea-ic design'")
+        more = "".join(f"; {c.name} FAILED" for c in failed[1:])
+        raise NumericalError(f"{path}: the stored certificate does not verify ({failed[0].describe()}{more}): the K "
+                             f"it holds is not run; rerun 'dea-ic design'")
 
 
 REGION_SAMPLE_S = 1e-3

@@ -114,7 +114,7 @@ def _not_a_folder(path: Path) -> Path | None:
 def write_error(path: str | Path, exc: OSError) -> WriteError:
     """The one-line :class:`WriteError` for an OSError met while writing ``path``."""
     path = Path(path)
-    if exc.errno in (errno.ENOTDIR, errno.EEXIST, errno.EISDIR) and (bad := _not_a_folder(path.parent)) is not None:
+    if exc.errno in (errno.ENOTDIR, errno.EEXIST, errno.EISDIR) and (bad := _not_a_folder(path)) is not None:
         reason = f"{bad} is a file where a folder is needed (--out must name a folder)"
     else:
         reason = _WRITE_REASONS.get(exc.errno) or (exc.strerror or str(exc)).splitlines()[0]
@@ -245,10 +245,10 @@ def _acquire(results_dir: Path, command: str, timeout_s: float, on_wait: Callabl
         try:
             fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
         except FileNotFoundError:  # the previous holder removed the folder it had created, empty
-            _mkdir(results_dir, path)
+            _mkdir(results_dir, results_dir)
             continue
         except OSError as exc:
-            raise write_error(path, exc) from None
+            raise write_error(results_dir, exc) from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -312,7 +312,7 @@ def experiment_lock(results_dir: str | Path, command: str, timeout_s: float = LO
             _held_locks[key][1] -= 1
         return
     created = not results_dir.exists()
-    _mkdir(results_dir, results_dir / LOCK_FILE)
+    _mkdir(results_dir, results_dir)
     if fcntl is None:  # pragma: no cover - not on POSIX
         yield
         return

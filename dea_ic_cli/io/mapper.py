@@ -287,7 +287,9 @@ def _text_value(v: Any, where: str) -> str:
 
 
 def _short(v: Any) -> str:
-    text = repr(v.item() if isinstance(v, np.ndarray) and v.size == 1 else v)
+    if isinstance(v, np.generic) or (isinstance(v, np.ndarray) and v.size == 1):
+        v = v.item()
+    text = repr(v)
     return text if len(text) <= 40 else text[:37] + "..."
 
 
@@ -514,7 +516,12 @@ def _read_field(group: h5py.Group, f: dataclasses.Field, k: _Kind, where: str, d
                                                                   else ""))
         out = {}
         for key in g:
-            arr = _numbers(_dataset(g, key, f"{where}/{key}"), f"{where}/{key}")
+            try:
+                arr = _numbers(_dataset(g, key, f"{where}/{key}"), f"{where}/{key}")
+            except READ_ERRORS as exc:
+                if isinstance(exc, MappingError):
+                    raise
+                raise MappingError(f"{where}/{key}: cannot be read ({_first_line(exc)})") from None
             _check_shape(arr.shape, str(meta.get("shape", "")), f"{where}/{key}", dims)
             out[key] = arr
         return out
