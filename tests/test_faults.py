@@ -255,6 +255,7 @@ for cmd in "design q.yaml" "simulate q.yaml" "report q.yaml" "batch . --force"; 
   "$PY" -m dea_ic_cli.cli $cmd > "$LOGS/out.txt" 2> "$LOGS/err.txt"
   echo "rc=$? cmd=$cmd"
   sed 's/^/  err: /' "$LOGS/err.txt"
+  grep '^FAIL' "$LOGS/out.txt" | sed 's/^/  row: /'
 done
 {after}
 find . -name '.*.tmp-*' | sed 's/^/  temp: /'
@@ -284,18 +285,19 @@ def _in_user_namespace(work: Path, tmp_path: Path, prepare: str, after: str = ""
 def _check_namespace_run(out: str, work: Path, reason: str) -> None:
     results = [ln for ln in out.splitlines() if ln.startswith("rc=")]
     assert len(results) == 4, out
-    assert all(ln.startswith(f"rc={WRITE_FAILED} ") for ln in results), out
+    for ln in results:  # batch: 8 when even its summary cannot be written, else 7 with the spec's [exit 8]
+        assert ln.startswith((f"rc={WRITE_FAILED} ", "rc=7 cmd=batch")), out
     errs = {}
     block = None
     for ln in out.splitlines():
         if ln.startswith("rc="):
             block = ln.split("cmd=")[1]
             errs[block] = []
-        elif ln.startswith("  err: ") and block is not None:
+        elif ln.startswith(("  err: ", "  row: ")) and block is not None:
             errs[block].append(ln[len("  err: "):])
     for cmd, lines in errs.items():
         if cmd.startswith("batch"):
-            assert any(reason in ln for ln in lines), (cmd, lines)
+            assert any(reason in ln for ln in lines) and not any("Traceback" in ln for ln in lines), (cmd, lines)
             continue
         assert len([ln for ln in lines if ln.startswith("error:")]) == 1 and reason in lines[-1], (cmd, lines)
         assert not any("Traceback" in ln for ln in lines), (cmd, lines)
@@ -310,6 +312,15 @@ def _check_namespace_run(out: str, work: Path, reason: str) -> None:
 def test_a_full_file_system(work, tmp_path):
     """A real tmpfs filled to the last byte: every command says so in one line, exit 8."""
     out = _in_user_namespace(work, tmp_path, prepare="dd if=/dev/zero of=filler bs=64k 2>/dev/null || true")
+    _check_namespace_run(out, work, "no space left on the device")
+
+
+@pytest.mark.slow
+def test_a_file_system_that_fills_up_during_the_write(work, tmp_path):
+    """100 KiB left: every file is refused part-way (the case that crashed with SIGSEGV)."""
+    fill = ('avail=$(df -k --output=avail "$MNT" | tail -1); '
+            'dd if=/dev/zero of=filler bs=1k count=$((avail - 100)) 2>/dev/null')
+    out = _in_user_namespace(work, tmp_path, prepare=fill)
     _check_namespace_run(out, work, "no space left on the device")
 
 
@@ -340,3 +351,31 @@ def test_temporary_files_of_dead_processes_are_removed_by_the_next_run(work):
     finally:
         alive.kill()
         alive.wait()
+
+
+@pytest.mark.slow
+def test_a_run_killed_mid_write_is_cleaned_up_by_the_next_run(work):
+    """kill -9 while simulate writes traces.h5: the temporary file and the lock file stay behind
+    (nothing can clean up after SIGKILL); the next simulate of the experiment removes the first,
+    takes over the second, and writes complete traces."""
+    import signal
+    import time
+
+    spec = work / "q.yaml"
+    spec.write_text(SPEC.replace("duration_s: 0.6", "duration_s: 20.0"))
+    before = (work / "results/q/traces.h5").read_bytes()
+    proc = subprocess.Popen([sys.executable, "-m", "dea_ic_cli.cli", "simulate", "q.yaml", "--force"], cwd=work,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    tmp = work / "results/q" / f".traces.h5.tmp-{proc.pid}"
+    deadline = time.monotonic() + 120
+    while not tmp.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert tmp.exists(), "simulate never started writing"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert tmp.exists() and (work / "results/q/.lock").exists()
+    assert (work / "results/q/traces.h5").read_bytes() == before  # the previous traces are intact
+    spec.write_text(SPEC)
+    res = run_cli(["simulate", "q.yaml"], work)
+    assert res.code == 0, res.err
+    assert temp_files(work) == [] and not (work / "results/q/.lock").exists()

@@ -399,6 +399,10 @@ def _check_shape(shape: tuple[int, ...], declared_shape: str, where: str, dims: 
                 raise MappingError(f"{where} has shape {shape}, {declared_shape} is declared")
         elif sym in dims and dims[sym][0] != size:
             size0, first = dims[sym]
+            if size0 == 0:  # name the empty one first: it is the likelier damage
+                raise MappingError(f"{first} is empty ({sym} = 0), but {where} has {sym} = {size}")
+            if size == 0:
+                raise MappingError(f"{where} is empty ({sym} = 0), but {first} has {sym} = {size0}")
             raise MappingError(f"{where} has {sym} = {size} (axis {axis} of shape {shape}), but {first} has "
                                f"{sym} = {size0}")
         else:
