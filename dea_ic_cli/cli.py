@@ -9,7 +9,8 @@ code  meaning
 1     internal error (a bug: please report it with --verbose output)
 2     bad spec or usage, stale results (without --force), no current experiment
 3     design infeasible
-4     numerical failure: no solver answer, or the answer failed verification
+4     numerical failure: no solver answer, or the answer failed verification; a stored
+      certificate that does not verify (verify; simulate checks it before running K)
 5     simulation diverged or left the design domain (traces up to then are kept)
 6     a results file is missing, unreadable, damaged or of an unknown layout
 7     batch: at least one spec failed (the summary names it)

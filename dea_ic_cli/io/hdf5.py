@@ -202,8 +202,8 @@ def _write_bytes(fh: io.FileIO, data: memoryview) -> int:
 class GuardedFile(io.RawIOBase):
     """The file object HDF5 writes a result through (h5py's ``fileobj`` driver).
 
-    The first OSError of a write (no space left, quota, file-size limit, I/O error) is kept in
-    :attr:`error`; from then on writes are discarded and reads return zeros, so that HDF5 never
+    The first OSError of a write (no space left, quota, file-size limit, I/O error) or of a read
+    back is kept in :attr:`error`; from then on writes are discarded and reads return zeros, so that HDF5 never
     sees a failed write and closes the file normally: HDF5 2.0 crashes the process (SIGSEGV)
     when it closes a file whose writes failed.  The writer checks :attr:`error` and raises
     :class:`~dea_ic_cli.errors.WriteError`; the temporary file is then removed.  Unbuffered, so
@@ -238,8 +238,11 @@ class GuardedFile(io.RawIOBase):
         mv = memoryview(buffer).cast("B")
         n = 0
         if self.error is None:
-            self._fh.seek(self._pos)
-            n = self._fh.readinto(mv) or 0
+            try:
+                self._fh.seek(self._pos)
+                n = self._fh.readinto(mv) or 0
+            except OSError as exc:  # an I/O error reading back: as fatal for the file as a refused write
+                self.error = exc
         mv[n:] = bytes(len(mv) - n)  # beyond what reached the disk: zeros, as past the end of a file
         self._pos += len(mv)
         return len(mv)
