@@ -29,7 +29,8 @@ import tempfile
 import time
 from pathlib import Path
 
-SPEC = ("design: {grid_points: 12}\nsimulation: {duration_s: 0.6, warmup_s: 0.2, modes: [ideal, rig]}\n"
+SPEC = ("design: {grid_points: 12, y_min_mm: 2.2, y_max_mm: 3.2}\n"
+        "simulation: {duration_s: 0.6, warmup_s: 0.2, modes: [ideal, rig]}\n"
         "force: {kind: sine, frequency_hz: 2.0, mean_N: 0.04, amplitude_N: 0.02}\nprofile: {k_star_N_per_mm: 0.2}\n")
 COMMANDS = (["design", "q.yaml"], ["simulate", "q.yaml"], ["report", "q.yaml"])
 NAMESPACE_CASES = {

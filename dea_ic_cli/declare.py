@@ -18,9 +18,10 @@ equation : str, optional
     Paper equation(s) it implements, e.g. "(18), (32)".
 shape : str, optional
     Array shape in symbols, e.g. "(N, n_a, n_a)", "(1, 1)", "(n,) each" (each array of a dict).
-    The reader checks it: the rank, the literal sizes, and one size per symbol throughout an
-    object and the objects nested in it (N of the design grid is the N of the augmented plant
-    and of the verification's design-grid curves).  Use a new symbol for a size that may differ.
+    The reader checks it: the rank, the literal sizes, and one size per symbol within an object
+    and in the objects nested in it after the symbol was set (N of the design grid is the N of
+    the augmented plant and of the verification's design-grid curves); sibling objects keep
+    their own sizes.  Use a new symbol for a size that may differ within one object.
 volatile : bool, optional
     The value changes between two runs on identical inputs (wall-clock times): it is stored but
     left out of content hashes (:func:`dea_ic_cli.identity.content_sha256`).

@@ -19,8 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .errors import InfeasibleError, NumericalError, ResultFileError, SimulationAborted, SpecError, StaleResultError, \
-    UsageError
+from .errors import InfeasibleError, NumericalError, ResultFileError, SimulationAborted, SpecError, StaleResultError, UsageError
 from .identity import (
     SpecIdentity,
     check_design_for_spec,

@@ -336,7 +336,8 @@ def test_a_spec_without_design_block_is_never_reported_as_designed(tmp_path):
     res = run_cli(["design", str(spec)], tmp_path)
     assert res.code == 4 and "DESIGNED and verified" not in res.out and "VERIFICATION FAILED" in res.out
     assert "candidate gain (FAILED verification, not a result)" in res.out
-    f = tmp_path / "results" / "plain" / "design.h5"
+    f = tmp_path / "results" / "plain" / "design.failed.h5"  # a failed design never becomes design.h5
+    assert not (tmp_path / "results" / "plain" / "design.h5").exists()
     with h5py.File(f) as h5:
         assert "K" not in h5["design"] and "K_candidate" in h5["design"]
     res = run_cli(["verify", str(f)], tmp_path)

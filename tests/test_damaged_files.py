@@ -31,7 +31,7 @@ from dea_ic_cli.io.hdf5 import DesignFile
 
 pytestmark = pytest.mark.slow
 
-SPEC = ("design: {grid_points: 12}\n"
+SPEC = ("design: {grid_points: 12, y_min_mm: 2.2, y_max_mm: 3.2}\n"
         "simulation: {duration_s: 0.6, warmup_s: 0.2, modes: [ideal, rig]}\n"
         "force: {kind: sine, frequency_hz: 2.0, mean_N: 0.04, amplitude_N: 0.02}\n"
         "profile: {k_star_N_per_mm: 0.2}\n")

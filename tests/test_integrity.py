@@ -19,13 +19,15 @@ def test_a_fresh_design_passes_every_stored_check(designed, infeasible):
     _, d, _ = designed
     assert structural_findings(d) == []
     checks = stored_certificate_checks(d)
-    assert [c.passed for c in checks] == [True] * len(checks) and len(checks) == 6
+    assert [c.passed for c in checks] == [True] * len(checks) and len(checks) == 7
     _, bad, _ = infeasible
     assert structural_findings(bad) == []  # infeasible is a result, not a damaged file
 
 
 @pytest.mark.parametrize("change, failing", [
+    (lambda d: dict(K=d.K * 1.01), "K = Y P1^-1 (32)"),
     (lambda d: dict(K=d.K * 1.01), "stored K~ against K"),
+    (lambda d: dict(K_tilde=d.K_tilde * 1.01), "stored K~ against K"),
     (lambda d: dict(P1=-d.P1), "P1 min eigenvalue (22)"),
     (lambda d: dict(Y=d.Y * 1e3), "LMI (24) max eigenvalue, design grid (stored plant)"),
     (lambda d: dict(gamma=d.norm_KW * 0.5), "||K~ W|| (28)"),

@@ -11,11 +11,12 @@ Two levels, both pure NumPy and fast (well under a millisecond for the shipped s
   with any finding (exit 6), naming the entry.
 * :func:`stored_certificate_checks`: the checks of the certificate that need no model rebuild,
   evaluated on what the file holds (the augmented plant on the design grid, the normalisation
-  and the decision variables): the gain K~ in normalised coordinates is the stored K, P1 > 0 and
-  P2 > 0 (22), LMI (24) on the design grid, (27) and ||K~ W|| < gamma (28).  ``verify`` runs the
-  full certificate (dense grid, closed-loop poles, H-infinity norm) from the spec instead.
-  This function is the one place where ``simulate`` asks whether a stored K may run: further
-  cheap checks (the tie K = Y P1^-1 (32)) belong here.
+  and the decision variables): the stored K is K = Y P1^-1 (32) (the verifier's own check,
+  :func:`~dea_ic_cli.design.verify.check_certified_gain`), the gain K~ in normalised coordinates
+  is the stored K, P1 > 0 and P2 > 0 (22), LMI (24) on the design grid, (27) and
+  ||K~ W|| < gamma (28).  ``verify`` runs the full certificate (dense grid, closed-loop poles,
+  H-infinity norm, the loop that runs) from the spec as well.  This function is the one place
+  where ``simulate`` asks whether a stored K may run: a further cheap check belongs here.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import numpy as np
 
 from .conditions import lmi24, lmi27
 from .synthesis import Design, DesignStatus
-from .verify import Check
+from .verify import Check, check_certified_gain
 
 K_TILDE_REL_TOL = 1e-9
 """Relative 2-norm difference allowed between the stored K~ and K mapped to normalised
@@ -73,13 +74,19 @@ def structural_findings(d: Design) -> list[Finding]:
                                           f"{d.aug.C_ma.shape[0]} rows of aug/C_ma"))
     if d.aug.A_a.shape[0] != np.size(d.y_grid_mm) or not np.array_equal(d.aug.y_mm, d.y_grid_mm):
         out.append(Finding("aug/y_mm", "the augmented plant is not on the design grid y_grid_mm"))
+    n_a = d.aug.A_a.shape[-1]
+    for name in ("t", "d"):
+        v = getattr(d.normalisation, name)
+        if v is not None and np.shape(v) != (n_a,):
+            out.append(Finding(f"normalisation/{name}", f"has shape {np.shape(v)}, ({n_a},) expected for {n_a} "
+                                                        f"augmented states"))
     if not (np.isfinite(d.lam) and d.lam > 0):
         out.append(Finding("lam", f"lambda = {d.lam!r}, a positive number is required"))
     if d.status == DesignStatus.DESIGNED:
         for name in ("K", "K_tilde", "gamma", "norm_KW", "P1", "P2", "Y", "verification"):
             if getattr(d, name) is None:
                 out.append(Finding(name, "is missing although the status is 'designed'"))
-    for name in ("K", "K_tilde", "P1", "P2", "Y", "W"):
+    for name in ("K", "K_tilde", "K_candidate", "P1", "P2", "Y", "W"):
         v = getattr(d, name)
         if v is None:
             continue
@@ -115,7 +122,11 @@ def stored_certificate_checks(d: Design) -> tuple[Check, ...]:
     gamma = float(d.gamma)
     K_tilde = d.normalisation.gain_to_normalised(np.asarray(d.K))
     rel = float(np.linalg.norm(K_tilde - d.K_tilde) / max(np.linalg.norm(d.K_tilde), np.finfo(float).tiny))
-    checks = [Check("stored K~ against K in normalised coordinates, relative difference", rel, "<=",
+    cert = d.certificate()
+    if cert is None:  # pragma: no cover - excluded by the check above
+        raise ValueError("stored_certificate_checks: the design holds no certificate")
+    checks = [check_certified_gain(cert)[0],
+              Check("stored K~ against K in normalised coordinates, relative difference", rel, "<=",
                     K_TILDE_REL_TOL, bool(rel <= K_TILDE_REL_TOL))]
     e_grid = np.linalg.eigvalsh(lmi24(npg, P1, P2, Y, d.lam**2)).max(axis=1)
     k = int(np.argmax(e_grid))

@@ -454,9 +454,11 @@ def read(group: h5py.Group, cls: type, extra: dict[str, Any] | None = None,
 
     What is read is checked against the declarations: attributes have the declared type (an
     integer is an integer, a string a string), arrays hold numbers, have the declared rank and
-    literal sizes, and every shape symbol (``N``, ``n_m``, ...) has one size throughout the
-    object and the objects nested in it (``dims``; each entry of a dict of groups, such as one
-    run, starts afresh); a dict of arrays with declared ``items`` holds every item.
+    literal sizes, and every shape symbol (``N``, ``n_m``, ...) has one size within an object;
+    a nested object sees the sizes its parent set before it (``dims``: the ``N`` of the design
+    grid binds the augmented plant) but keeps its own to itself, so that two siblings (the
+    statics of the nominal and of the worst-case plant, two runs) may differ; a dict of arrays
+    with declared ``items`` holds every item.
 
     Raises
     ------
@@ -498,8 +500,8 @@ def _read_field(group: h5py.Group, f: dataclasses.Field, k: _Kind, where: str, d
         return _read_scalar(v, k.tp, where)
     if name not in group:
         return _missing(f, k, where)
-    if k.kind == "dataclass":
-        return read(_subgroup(group, name, where), k.tp, dims=dims)
+    if k.kind == "dataclass":  # sees the sizes set so far; its own stay inside (siblings may differ)
+        return read(_subgroup(group, name, where), k.tp, dims=dict(dims))
     if k.kind == "array":
         arr = _numbers(_dataset(group, name, where), where)
         _check_shape(arr.shape, str(meta.get("shape", "")), where, dims)
