@@ -11,7 +11,7 @@ Where they run:
 * an injected ENOSPC in the one low-level write of the HDF5 writers (``hdf5._write_bytes``), in
   matplotlib's PNG writer and in the text writer: in-process, everywhere;
 * a real kernel refusal through ``RLIMIT_FSIZE`` (EFBIG), in a subprocess: everywhere (POSIX);
-* a real full tmpfs and a read-only remount, in a user namespace (``unshare -rm``): skipped
+* a real tmpfs that fills up during the write and a read-only remount, in a user namespace (``unshare -rm``): skipped
   with the reason where user namespaces are not available;
 * chmod: skipped where chmod does not deny (running as root).
 """
@@ -309,15 +309,9 @@ def _check_namespace_run(out: str, work: Path, reason: str) -> None:
 
 
 @pytest.mark.slow
-def test_a_full_file_system(work, tmp_path):
-    """A real tmpfs filled to the last byte: every command says so in one line, exit 8."""
-    out = _in_user_namespace(work, tmp_path, prepare="dd if=/dev/zero of=filler bs=64k 2>/dev/null || true")
-    _check_namespace_run(out, work, "no space left on the device")
-
-
-@pytest.mark.slow
 def test_a_file_system_that_fills_up_during_the_write(work, tmp_path):
-    """100 KiB left: every file is refused part-way (the case that crashed with SIGSEGV)."""
+    """100 KiB left: every file is refused part-way (the case that crashed with SIGSEGV).  A disk
+    full from the first byte is the injected ENOSPC at byte 0 above."""
     fill = ('avail=$(df -k --output=avail "$MNT" | tail -1); '
             'dd if=/dev/zero of=filler bs=1k count=$((avail - 100)) 2>/dev/null')
     out = _in_user_namespace(work, tmp_path, prepare=fill)
