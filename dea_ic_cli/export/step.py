@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import NumericalError, ResultFileError, UsageError
-from ..workspace import Experiment, atomic_output, atomic_write_text
+from ..workspace import Experiment, atomic_output, atomic_write_text, write_error
 
 FORMATS = ("json", "mat", "c", "python-control")
 JSON_NAME = "controller.json"
@@ -35,12 +35,16 @@ def export_step(exp: Experiment, fmt: str, out_dir: Path, force: bool = False) -
     """Write the export of ``exp`` in format ``fmt`` into ``out_dir``; see the module notes."""
     from ..identity import check_design_for_spec, spec_identity
     from ..io.hdf5 import dea_ic_version, read_design
-    from ..pipeline import naming_spec, spec_for
+    from ..pipeline import naming_spec, require_certificate, spec_for
     from .description import describe
 
     if fmt not in FORMATS:
         raise UsageError(f"--format: {fmt!r} is not one of {', '.join(FORMATS)}")
     if not exp.design_path.exists():
+        if exp.failed_design_path.exists():  # a failed design is kept apart: say what it was
+            failed = read_design(exp.failed_design_path).design
+            raise NumericalError(f"{exp.failed_design_path}: the only design is {failed.status}, not designed: nothing "
+                                 f"to export ({failed.advice or 'see dea-ic design'})")
         raise ResultFileError(f"{exp.design_path}: no such file: run 'dea-ic design SPEC' first (export never designs)")
     df = read_design(exp.design_path)
     outcome = ExportOutcome(exp)
@@ -53,6 +57,7 @@ def export_step(exp: Experiment, fmt: str, out_dir: Path, force: bool = False) -
     if not design.designed or design.K is None:
         raise NumericalError(f"{exp.design_path}: the stored design is {design.status}, not designed: nothing to "
                              f"export ({design.advice or 'see dea-ic design'})")
+    require_certificate(exp.design_path, design)  # the stored K is backed by its certificate, as simulate asks
     with naming_spec(loaded):
         d = describe(df, loaded, inputs, dea_ic_version(), tuple(outcome.notes))
     outcome.description = d
@@ -66,7 +71,10 @@ def export_step(exp: Experiment, fmt: str, out_dir: Path, force: bool = False) -
 
         p = out_dir / MAT_NAME
         with atomic_output(p) as tmp:
-            write_mat(tmp, d)
+            try:
+                write_mat(tmp, d)
+            except OSError as exc:  # full disk, ...: one line, exit 8
+                raise write_error(p, exc) from None
         outcome.paths.append(p)
     elif fmt == "c":
         from .ccode import c_sources
