@@ -11,10 +11,10 @@ Two levels, both pure NumPy and fast (well under a millisecond for the shipped s
   with any finding (exit 6), naming the entry.
 * :func:`stored_certificate_checks`: the checks of the certificate that need no model rebuild,
   evaluated on what the file holds (the augmented plant on the design grid, the normalisation
-  and the decision variables): the stored K is K = Y P1^-1 (32) (the verifier's own check,
-  :func:`~dea_ic_cli.design.verify.check_certified_gain`), the gain K~ in normalised coordinates
-  is the stored K, P1 > 0 and P2 > 0 (22), LMI (24) on the design grid, (27) and
-  ||K~ W|| < gamma (28).  ``verify`` runs the full certificate (dense grid, closed-loop poles,
+  and the decision variables), with the verifier's own check functions: the stored K is
+  K = Y P1^-1 (32), the gain K~ in normalised coordinates is the stored K, LMI (24) on the design
+  grid, P1 > 0 and P2 > 0 (22), (27) and ||K~ W|| < gamma (28) -- for a refined design BMI (19),
+  P > 0 and (20) instead.  ``verify`` runs the full certificate (dense grid, closed-loop poles,
   H-infinity norm, the loop that runs) from the spec as well.  This function is the one place
   where ``simulate`` asks whether a stored K may run: a further cheap check belongs here.
 """
@@ -25,9 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .conditions import lmi24, lmi27
 from .synthesis import Design, DesignStatus
-from .verify import Check, check_certified_gain
+from .verify import Check, check_certified_gain, check_gain_bound, inequality_check, lyapunov_checks
 
 K_TILDE_REL_TOL = 1e-9
 """Relative 2-norm difference allowed between the stored K~ and K mapped to normalised
@@ -86,12 +85,12 @@ def structural_findings(d: Design) -> list[Finding]:
         for name in ("K", "K_tilde", "gamma", "norm_KW", "P1", "P2", "Y", "verification"):
             if getattr(d, name) is None:
                 out.append(Finding(name, "is missing although the status is 'designed'"))
-    for name in ("K", "K_tilde", "K_candidate", "P1", "P2", "Y", "W"):
+    for name in ("K", "K_tilde", "K_candidate", "P1", "P2", "P12", "Y", "W"):
         v = getattr(d, name)
         if v is None:
             continue
         shape = np.shape(v)
-        want = {"P1": (n_m, n_m), "P2": (1, 1), "W": (n_m, n_m)}.get(name, (n_m,))
+        want = {"P1": (n_m, n_m), "P2": (1, 1), "P12": (n_m, 1), "W": (n_m, n_m)}.get(name, (n_m,))
         if shape != want:
             out.append(Finding(name, f"has shape {shape}, {want} expected for {n_m} measurable states"))
         elif not _finite(v):
@@ -111,33 +110,21 @@ def structural_findings(d: Design) -> list[Finding]:
 
 
 def stored_certificate_checks(d: Design) -> tuple[Check, ...]:
-    """The cheap checks of a stored designed ``d`` (module docstring), in a fixed order.
+    """The cheap checks of a stored designed ``d`` (module docstring), in a fixed order: the
+    verifier's own check functions, on the augmented plant stored with the design (its design
+    grid) instead of one rebuilt from the spec.
 
     Requires ``d`` to have no :func:`structural_findings` and a K (status designed).
     """
-    if d.K is None or d.K_tilde is None or d.P1 is None or d.P2 is None or d.Y is None or d.gamma is None:
+    cert = d.certificate()
+    if d.K is None or d.K_tilde is None or cert is None:
         raise ValueError("stored_certificate_checks needs a designed design (K, K~, P1, P2, Y and gamma)")
     npg = d.normalisation.apply(d.aug)
-    P1, P2, Y = np.asarray(d.P1), np.asarray(d.P2), np.asarray(d.Y)
-    gamma = float(d.gamma)
     K_tilde = d.normalisation.gain_to_normalised(np.asarray(d.K))
     rel = float(np.linalg.norm(K_tilde - d.K_tilde) / max(np.linalg.norm(d.K_tilde), np.finfo(float).tiny))
-    cert = d.certificate()
-    if cert is None:  # pragma: no cover - excluded by the check above
-        raise ValueError("stored_certificate_checks: the design holds no certificate")
-    checks = [check_certified_gain(cert)[0],
-              Check("stored K~ against K in normalised coordinates, relative difference", rel, "<=",
-                    K_TILDE_REL_TOL, bool(rel <= K_TILDE_REL_TOL))]
-    e_grid = np.linalg.eigvalsh(lmi24(npg, P1, P2, Y, d.lam**2)).max(axis=1)
-    k = int(np.argmax(e_grid))
-    checks.append(Check("LMI (24) max eigenvalue, design grid (stored plant)", float(e_grid[k]), "<", 0.0,
-                        bool(e_grid[k] < 0), float(d.y_grid_mm[k])))
-    p1 = float(np.linalg.eigvalsh(P1).min())
-    checks.append(Check("P1 min eigenvalue (22)", p1, ">", 0.0, p1 > 0))
-    p2 = float(np.linalg.eigvalsh(np.atleast_2d(P2)).min())
-    checks.append(Check("P2 min eigenvalue (22)", p2, ">", 0.0, p2 > 0))
-    l27 = float(np.linalg.eigvalsh(lmi27(P1, Y, gamma**2, d.W, npg)).min())
-    checks.append(Check("LMI (27) min eigenvalue", l27, ">", 0.0, l27 > 0))
-    kw = float(np.linalg.norm(K_tilde @ d.W, 2))
-    checks.append(Check("||K~ W|| (28)", kw, "<", gamma, kw < gamma))
-    return tuple(checks)
+    return (check_certified_gain(cert)[0],
+            Check("stored K~ against K in normalised coordinates, relative difference", rel, "<=", K_TILDE_REL_TOL,
+                  bool(rel <= K_TILDE_REL_TOL)),
+            inequality_check(cert, npg, d.y_grid_mm, "design grid (stored plant)")[0],
+            *lyapunov_checks(cert, npg),
+            check_gain_bound(cert))

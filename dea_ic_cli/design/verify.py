@@ -271,41 +271,50 @@ def full_lyapunov(P1: np.ndarray, P2: np.ndarray, P12: np.ndarray) -> np.ndarray
     return np.block([[P1, P12], [P12.T, np.atleast_2d(P2)]])
 
 
+def inequality_check(cert: Certificate, npl: NormalisedPlant, y_mm: np.ndarray, where: str) -> tuple[Check, np.ndarray]:
+    """The main matrix inequality of the certificate on one grid: (24), or (19) for a refined
+    design; returns (its check, the largest eigenvalue at each point (N,))."""
+    P1, P2, Y = (np.asarray(a, dtype=float) for a in (cert.P1, cert.P2, cert.Y))
+    lam2 = float(cert.lam)**2
+    if cert.P12 is None:
+        e = np.linalg.eigvalsh(lmi24(npl, P1, P2, Y, lam2)).max(axis=1)
+        label = "LMI (24)"
+    else:
+        K_hat = np.linalg.solve(P1, Y)  # (23): Y = K P1
+        e = np.linalg.eigvalsh(bmi19(npl, full_lyapunov(P1, P2, cert.P12), K_hat, lam2)).max(axis=1)
+        label = "BMI (19)"
+    k = int(np.argmax(e))
+    return Check(f"{label} max eigenvalue, {where}", float(e[k]), "<", 0.0, bool(e[k] < 0), float(y_mm[k])), e
+
+
+def lyapunov_checks(cert: Certificate, npg: NormalisedPlant) -> list[Check]:
+    """P1 > 0, P2 > 0 (22) and (27) -- or P > 0 (19) for a refined design."""
+    P1, P2, Y = (np.asarray(a, dtype=float) for a in (cert.P1, cert.P2, cert.Y))
+    if cert.P12 is not None:
+        p = float(np.linalg.eigvalsh(full_lyapunov(P1, P2, cert.P12)).min())
+        return [Check("P min eigenvalue (19)", p, ">", 0.0, p > 0)]
+    p1 = float(np.linalg.eigvalsh(P1).min())
+    p2 = float(np.linalg.eigvalsh(np.atleast_2d(P2)).min())
+    l27 = float(np.linalg.eigvalsh(lmi27(P1, Y, float(cert.gamma)**2, np.asarray(cert.W, dtype=float), npg)).min())
+    return [Check("P1 min eigenvalue (22)", p1, ">", 0.0, p1 > 0), Check("P2 min eigenvalue (22)", p2, ">", 0.0, p2 > 0),
+            Check("LMI (27) min eigenvalue", l27, ">", 0.0, l27 > 0)]
+
+
 def certificate_checks(cert: Certificate, npg: NormalisedPlant, npd: NormalisedPlant, y_grid: np.ndarray,
                        y_dense: np.ndarray) -> tuple[list[Check], np.ndarray, np.ndarray]:
     """The matrix inequalities of the certificate: (24), (22), (27) -- or (19) and P > 0 for a
     refined design.  Returns (checks, largest eigenvalue on the dense grid (M,), on the design grid (N,))."""
-    P1, P2, Y = (np.asarray(a, dtype=float) for a in (cert.P1, cert.P2, cert.Y))
-    lam2 = float(cert.lam)**2
-    if cert.P12 is None:
-        e_grid = np.linalg.eigvalsh(lmi24(npg, P1, P2, Y, lam2)).max(axis=1)
-        e_dense = np.linalg.eigvalsh(lmi24(npd, P1, P2, Y, lam2)).max(axis=1)
-        label = "LMI (24)"
-    else:
-        P = full_lyapunov(P1, P2, cert.P12)
-        K_hat = np.linalg.solve(P1, Y)  # (23): Y = K P1
-        e_grid = np.linalg.eigvalsh(bmi19(npg, P, K_hat, lam2)).max(axis=1)
-        e_dense = np.linalg.eigvalsh(bmi19(npd, P, K_hat, lam2)).max(axis=1)
-        label = "BMI (19)"
-    checks = []
-    k = int(np.argmax(e_grid))
-    checks.append(Check(f"{label} max eigenvalue, design grid", float(e_grid[k]), "<", 0.0, bool(e_grid[k] < 0),
-                        float(y_grid[k])))
-    k = int(np.argmax(e_dense))
-    checks.append(Check(f"{label} max eigenvalue, dense grid ({y_dense.size} points)", float(e_dense[k]),
-                        "<", 0.0, bool(e_dense[k] < 0), float(y_dense[k])))
-    if cert.P12 is None:
-        p1 = float(np.linalg.eigvalsh(P1).min())
-        checks.append(Check("P1 min eigenvalue (22)", p1, ">", 0.0, p1 > 0))
-        p2 = float(np.linalg.eigvalsh(np.atleast_2d(P2)).min())
-        checks.append(Check("P2 min eigenvalue (22)", p2, ">", 0.0, p2 > 0))
-        l27 = float(np.linalg.eigvalsh(lmi27(P1, Y, float(cert.gamma)**2, np.asarray(cert.W, dtype=float),
-                                             npg)).min())
-        checks.append(Check("LMI (27) min eigenvalue", l27, ">", 0.0, l27 > 0))
-    else:
-        p = float(np.linalg.eigvalsh(full_lyapunov(P1, P2, cert.P12)).min())
-        checks.append(Check("P min eigenvalue (19)", p, ">", 0.0, p > 0))
-    return checks, e_dense, e_grid
+    c_grid, e_grid = inequality_check(cert, npg, y_grid, "design grid")
+    c_dense, e_dense = inequality_check(cert, npd, y_dense, f"dense grid ({y_dense.size} points)")
+    return [c_grid, c_dense] + lyapunov_checks(cert, npg), e_dense, e_grid
+
+
+def check_gain_bound(cert: Certificate) -> Check:
+    """||K~ W|| < gamma: (28), or (20) for a refined design."""
+    kw = float(np.linalg.norm(cert.normalisation.gain_to_normalised(np.asarray(cert.K, dtype=float))
+                              @ np.asarray(cert.W, dtype=float), 2))
+    gamma = float(cert.gamma)
+    return Check("||K~ W|| (20)" if cert.refined else "||K~ W|| (28)", kw, "<", gamma, kw < gamma)
 
 
 def check_certified_gain(cert: Certificate) -> tuple[Check, np.ndarray]:
@@ -515,7 +524,7 @@ def verify_design(setup: VerificationSetup, cert: Certificate, uncertainty: bool
     npg: NormalisedPlant = norm.apply(aug_grid)
     npd: NormalisedPlant = norm.apply(aug_dense)
     K = np.asarray(cert.K, dtype=float)
-    lam, gamma, W = float(cert.lam), float(cert.gamma), np.asarray(cert.W, dtype=float)
+    lam = float(cert.lam)
     checks, e_dense, e_grid = certificate_checks(cert, npg, npd, aug_grid.y_mm, aug_dense.y_mm)
     c32, K32 = check_certified_gain(cert)
     checks.append(c32)
@@ -528,8 +537,7 @@ def verify_design(setup: VerificationSetup, cert: Certificate, uncertainty: bool
     k = int(np.argmax(hinf))
     checks.append(Check("frozen-point H-inf norm f -> z, dense grid", float(hinf[k]), "<=", lam,
                         bool(hinf[k] <= lam), float(yd[k])))
-    kw = float(np.linalg.norm(norm.gain_to_normalised(K) @ W, 2))
-    checks.append(Check("||K~ W|| (20)" if cert.refined else "||K~ W|| (28)", kw, "<", gamma, kw < gamma))
+    checks.append(check_gain_bound(cert))
     timings["certificate"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
