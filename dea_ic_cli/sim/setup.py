@@ -195,14 +195,14 @@ def _force_range(force: ForceReference, n_steps: int, T_s: float) -> tuple[float
 def build_setup(plant: Plant, profile: Profile, shaping: ShapingFilter, K, v_max_kV: float, force: ForceSpec,
                 sim: SimulationSpec, sensing: SensingSpec, rig: RigSpec, mode: str,
                 y_domain_mm: tuple[float, float], base_dir: Path | None = None,
-                true_feedback: bool = False) -> RunSetup:
+                true_feedback: bool = False, model: Plant | None = None) -> RunSetup:
     """Build the :class:`RunSetup` of one run.
 
     Parameters
     ----------
     plant : Plant
-        Truth model (mechanics, electrical Ce(y), Re(y)); today also the observer's model and the
-        calibration curve.
+        The truth: the plant the emulation integrates (mechanics (3)-(7), electrical Ce(y) and
+        Re(y) of the RC circuit (33)), and the mass the load cell and the force loop act on.
     profile : Profile
         Desired behaviour (8).
     shaping : ShapingFilter
@@ -219,6 +219,11 @@ def build_setup(plant: Plant, profile: Profile, shaping: ShapingFilter, K, v_max
         Folder against which a relative CSV force path is resolved.
     true_feedback : bool
         Rig mode: the controller reads the true y, dy/dt (to measure the force loop alone).
+    model : Plant, optional
+        What the controller side believes (default: ``plant``): the calibration curve Ce(y) whose
+        inverse maps the estimated Ce to y_raw, and the observer's model (3).  A model other than
+        the truth makes the run an honest robustness test: the self-sensing then carries the
+        calibration bias Ce_model^-1(Ce_truth(y)) - y and the observer the model error.
 
     Notes
     -----
@@ -229,7 +234,9 @@ def build_setup(plant: Plant, profile: Profile, shaping: ShapingFilter, K, v_max
     Initial state: y on the desired static curve at f(0) (or ``simulation.y_init_mm``), x3 relaxed,
     at rest, the holding u (clamped) in the delay line and x_s chosen so that -K x_m = u; in rig
     mode the amplifier at sqrt(u), the charge Ce v, the actuator tip where the load cell carries
-    f(0), the RLS at [Re, 1/Ce] of the initial y with the stationary covariance of the probe alone.
+    f(0), the RLS at [Re, 1/Ce] of the initial y with the stationary covariance of the probe alone;
+    the sensing and observer states at the displacement the model believes, Ce_model^-1(Ce_truth(y0))
+    (y0 itself when the model is the truth), with the model's relaxed x3.
     """
     if mode not in MODES:
         raise SpecError(f"simulation.modes: {mode!r} is not one of {', '.join(MODES)}")
@@ -255,14 +262,18 @@ def build_setup(plant: Plant, profile: Profile, shaping: ShapingFilter, K, v_max
     dec = int(sim.decimate)
     Tc = T * ctrl_div
 
-    table = tabulate(plant, profile, Y_TABLE_MIN_MM, max(Y_TABLE_MAX_MM, y_max + 2.0 * tol + 0.5))
+    model = plant if model is None else model
+    y_tab_max = max(Y_TABLE_MAX_MM, y_max + 2.0 * tol + 0.5)
+    table = tabulate(plant, profile, Y_TABLE_MIN_MM, y_tab_max)  # the truth
     tab = TableParams(table.y0_mm, table.dy_mm, table.values)
+    table_m = table if model is plant else tabulate(model, profile, Y_TABLE_MIN_MM, y_tab_max)
+    tab_m = TableParams(table_m.y0_mm, table_m.dy_mm, table_m.values)  # the observer's model
     ylo = max(y_min - tol, table.y0_mm + table.dy_mm)
     yhi = y_max + tol
-    y_tab = table.y_mm
+    y_tab = table_m.y_mm
     in_cal = (y_tab >= ylo - 0.2) & (y_tab <= yhi + 0.2)
-    try:
-        cal = calibration_inverse(y_tab[in_cal], table.values[in_cal, COLUMNS.index("Ce_nF")])
+    try:  # the calibration curve is the model's: the rig's calibration was measured on the nominal actuator
+        cal = calibration_inverse(y_tab[in_cal], table_m.values[in_cal, COLUMNS.index("Ce_nF")])
     except ValueError as exc:
         raise SpecError(f"plant: {exc} (checked on {ylo - 0.2:.3g} .. {yhi + 0.2:.3g} mm)") from None
 
@@ -285,10 +296,15 @@ def build_setup(plant: Plant, profile: Profile, shaping: ShapingFilter, K, v_max
     else:
         xi0 = np.zeros(2)
         rest = 0.0
-    rest += K[-2] * y0
-    xs0 = -(u0 + rest) / K[0] if K[0] != 0.0 else 0.0  # so that -K x_m = u0
     Ce0 = _scalar(plant.Ce_nF, y0)
     Re0 = _scalar(plant.Re_kohm, y0)
+    if model is plant or not rig_mode:
+        y_seen0, x3_seen0 = y0, x3_0
+    else:  # where the calibrated self-sensing and the observer start: the model's reading of Ce0
+        y_seen0 = float(interp_uniform(cal.Ce0_nF, cal.dCe_nF, np.ascontiguousarray(cal.y_of_Ce_mm), Ce0))
+        x3_seen0 = -_scalar(model.a31, y_seen0) * y_seen0 / _scalar(model.a33, y_seen0)
+    rest += K[-2] * y_seen0
+    xs0 = -(u0 + rest) / K[0] if K[0] != 0.0 else 0.0  # so that -K x_m = u0
     v0 = math.sqrt(u0)
     k_cell = rig.load_cell_stiffness_N_per_mm
     s0 = y0 - max(f0, 0.0) / k_cell
@@ -341,13 +357,13 @@ def build_setup(plant: Plant, profile: Profile, shaping: ShapingFilter, K, v_max
         cal_Ce0_nF=cal.Ce0_nF, cal_dCe_nF=cal.dCe_nF, cal_y_mm=np.ascontiguousarray(cal.y_of_Ce_mm),
         use_observer=sensing.velocity_estimator == "observer",
         observer_l1_per_s=2.0 * OBSERVER_DAMPING * w_o, observer_l2_per_s2=w_o**2,  # s^2 + 2 zeta w_o s + w_o^2
-        acc_mm_per_s2_per_N=float(acc), model=tab,
+        acc_mm_per_s2_per_N=float(model.acc_mm_per_s2_per_N), model=tab_m,
         y_lowpass_decay=math.exp(-2.0 * math.pi * sensing.y_filter_hz * T),
         velocity_filter_rad_per_s=2.0 * math.pi * sensing.velocity_filter_hz,
         velocity_filter_decay=math.exp(-2.0 * math.pi * sensing.velocity_filter_hz * T))
     Ce_hat0 = float(interp_uniform(tab.y0_mm, tab.dy_mm, np.ascontiguousarray(table.values[:, COLUMNS.index("Ce_nF")]),
                                    y0))
-    sense0 = SensingState(est0, Ce_hat0, y0, 0.0, y0, y0, y0, 0.0, float(x3_0))
+    sense0 = SensingState(est0, Ce_hat0, y_seen0, 0.0, y_seen0, y_seen0, y_seen0, 0.0, float(x3_seen0))
 
     params = KernelParams(
         rig=rig_mode, true_feedback=bool(true_feedback), n_steps=n_steps, acquisition_period_s=T,
