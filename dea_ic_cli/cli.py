@@ -1,4 +1,4 @@
-"""dea-ic command line: validate, design, verify, simulate, report, export, batch.
+"""dea-ic command line: validate, design, verify, simulate, report, export, batch, montecarlo, sweep.
 
 Each command is load -> call -> write -> summarise; library errors become exit codes here:
 
@@ -13,7 +13,8 @@ code  meaning
       certificate that does not verify (verify; simulate checks it before running K)
 5     simulation diverged or left the design domain (traces up to then are kept)
 6     a results file is missing, unreadable, damaged or of an unknown layout
-7     batch: at least one spec failed (the summary names it)
+7     batch: at least one spec failed (the summary names it); montecarlo/sweep: at least one
+      sample could not run (outcome 'error'; physical failures are outcomes, not errors)
 8     cannot write results: no space left, read-only file system, permission denied,
       --out not a folder (earlier results are unchanged, no temporary file is left)
 9     the results folder is busy: another dea-ic held its lock longer than --lock-timeout
@@ -461,6 +462,125 @@ def batch(specs: Path = typer.Argument(Path("specs"), help="Folder of spec files
         if failed:
             typer.echo(f"error: {len(failed)} of {len(rows)} specs failed: {', '.join(failed)}", err=True)
             raise typer.Exit(EXIT_BATCH_FAILED)
+    _run(go)
+
+
+# ---------------------------------------------------------------------------------------------
+# Studies on Dask: montecarlo, sweep
+# ---------------------------------------------------------------------------------------------
+def _study_progress(label: str):
+    """A progress callback: a rich bar on a terminal (stderr), nothing when piped."""
+    if not sys.stderr.isatty():
+        return None, None
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    bar = Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
+                   console=Console(stderr=True), transient=True)
+    task = bar.add_task(label, total=None)
+
+    def update(done, total, frag):
+        if frag is None:
+            bar.start()
+        bar.update(task, completed=done, total=total)
+    return update, bar
+
+
+def _run_study(plan, scheduler, workers, as_json: bool, label: str) -> None:
+    from .studies.run import run_study
+
+    todo = len(plan.tasks)
+    update, bar = _study_progress(label)
+    if not as_json:
+        typer.echo(f"{plan.kind}: {plan.study['samples']} samples x {len(plan.study['modes'])} mode(s) "
+                   f"({', '.join(plan.study['modes'])}), {plan.study['duration_s']:g} s each  ->  {plan.folder.root}")
+    try:
+        res = run_study(plan, scheduler, workers, update)
+    finally:
+        if bar is not None:
+            bar.stop()
+    if as_json:
+        typer.echo(json.dumps(json.loads(json.dumps(res.summary, default=str).replace("NaN", "null")
+                                         .replace("Infinity", "null")), indent=1))
+    else:
+        typer.echo(f"ran {res.ran} of {todo} samples to run ({res.reused} already stored)")
+        for mode, m in res.summary["modes"].items():
+            lo, hi = m["failure_rate_95ci"]
+            outcomes = ", ".join(f"{o} {c}" for o, c in m["outcomes"].items() if c)
+            typer.echo(f"  {mode}: {m['runs']} runs ({outcomes}); failure rate {m['failure_rate']:.1%} "
+                       f"(95 % CI {lo:.1%}-{hi:.1%})")
+            if m.get("most_correlated_with_failure"):
+                p = m["most_correlated_with_failure"]
+                typer.echo(f"        most correlated with failure: {p} "
+                           f"(point-biserial {m['failure_correlation'][p]['point_biserial']:+.2f})")
+            if "certificate_vs_emulation" in m:
+                a = m["certificate_vs_emulation"]
+                typer.echo(f"        certificate passes: {a['certificate_passes_run_completes']} completed, "
+                           f"{a['certificate_passes_run_fails']} failed; certificate fails: "
+                           f"{a['certificate_fails_run_completes']} completed, {a['certificate_fails_run_fails']} failed")
+        for p in res.paths:
+            typer.echo(f"  {p}")
+    if res.errors:
+        typer.echo(f"error: {res.errors} run(s) could not run (outcome 'error'; reasons in "
+                   f"{plan.folder.root / 'table.csv'})", err=True)
+        raise typer.Exit(EXIT_BATCH_FAILED)
+
+
+@app.command()
+def montecarlo(target: str | None = typer.Argument(None, help="Spec file or results folder; default: the current experiment."),
+               n: int = typer.Option(200, "--n", help="Draws of the truth."),
+               vary: list[str] = typer.Option([], "--vary", help="KEY=DIST: 'p%', '[lo,hi]' or 'N(mu,sigma)' "
+                                                                 "(repeat for several keys)."),
+               seeds: int = typer.Option(1, "--seeds", help="Noise realisations per draw; 0: the spec's simulation.seed "
+                                                           "for every draw."),
+               seed: int = typer.Option(0, "--seed", help="Seed of the study's draws and noise seeds."),
+               modes: str | None = typer.Option(None, "--modes", help="rig (default), ideal or rig,ideal."),
+               duration: float | None = typer.Option(None, "--duration", help="Seconds per run (default: the spec's)."),
+               scheduler: str | None = typer.Option(None, "--scheduler", help="Address of a running Dask scheduler "
+                                                                              "(tcp://host:8786); default: a local cluster."),
+               workers: int | None = typer.Option(None, "--workers", help="Local cluster: worker processes (default: "
+                                                                          "the core count)."),
+               out: Path = typer.Option(DEFAULT_OUT, "--out", help="Results root."),
+               study: str = typer.Option("montecarlo", "--study", help="Study folder inside the experiment's results."),
+               store_traces: bool = typer.Option(False, "--store-traces", help="Keep every run's traces (traces/*.h5)."),
+               as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON.")):
+    """Robustness of the stored design: emulate it on truth plants drawn from distributions.
+
+    Keeps the nominal design, calibration and observer; draws the truth (plant parameters, noise,
+    rig hardware) and a noise seed per sample, runs the modes and checks the loop certificate for
+    that truth.  Resumes: samples already stored are not run again.
+
+    Example: dea-ic montecarlo specs/fig8a.yaml --n 200 --vary plant.reference.C10_MPa=10% --duration 2
+    """
+    def go():
+        from .studies.run import plan_montecarlo
+        plan = plan_montecarlo(target, out, vary, n, seeds, seed, modes, duration, study, store_traces)
+        _run_study(plan, scheduler, workers, as_json, "montecarlo")
+    _run(go)
+
+
+@app.command()
+def sweep(spec: Path = typer.Argument(..., help="Spec file (YAML)."),
+          grid: list[str] = typer.Option([], "--grid", help="KEY=V1,V2,... or KEY=lo:hi:n (repeat for more axes)."),
+          modes: str | None = typer.Option(None, "--modes", help="Modes per point (default: the spec's)."),
+          duration: float | None = typer.Option(None, "--duration", help="Seconds per run (default: the spec's)."),
+          scheduler: str | None = typer.Option(None, "--scheduler", help="Address of a running Dask scheduler."),
+          workers: int | None = typer.Option(None, "--workers", help="Local cluster: worker processes."),
+          out: Path = typer.Option(DEFAULT_OUT, "--out", help="Results root."),
+          study: str = typer.Option("sweep", "--study", help="Study folder inside the experiment's results."),
+          store_traces: bool = typer.Option(False, "--store-traces", help="Keep every run's traces (traces/*.h5)."),
+          as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON.")):
+    """Design -> verify -> simulate the spec at every combination of the grid values.
+
+    A design that fails (infeasible, unsolved, verification failed) is the point's outcome.
+    Resumes: points already stored are not run again.
+
+    Example: dea-ic sweep specs/fig8a.yaml --grid shaping.omega_k_rad_per_s=5,10,15 --duration 2
+    """
+    def go():
+        from .studies.run import plan_sweep
+        plan = plan_sweep(spec, out, grid, modes, duration, study, store_traces)
+        _run_study(plan, scheduler, workers, as_json, "sweep")
     _run(go)
 
 

@@ -905,6 +905,32 @@ def parse_spec(text: str, path: Path | None = None) -> LoadedSpec:
     return LoadedSpec(spec=spec, path=path, text=text, sha256=hashlib.sha256(text.encode()).hexdigest())
 
 
+def override_text(text: str, overrides: dict[str, typing.Any]) -> str:
+    """Spec YAML ``text`` with the values at dotted YAML paths set (one study sample or grid point).
+
+    ``overrides`` maps a YAML path (``plant.reference.C10_MPa``) to a plain value (number, string,
+    list); missing mappings on the way are created.  The result is YAML text to parse with
+    :func:`parse_spec`, which validates it like any spec.  Comments are not kept; anchors and merge
+    keys are expanded.
+    """
+    data = _load_yaml(text)
+    data = {} if data is None else data
+    if not isinstance(data, dict):
+        raise SpecError("<top>: the spec is not a mapping; allowed: a mapping of keys")
+    for key, value in overrides.items():
+        node = data
+        parts = key.split(".")
+        for i, part in enumerate(parts[:-1]):
+            child = node.get(part)
+            if child is None:
+                child = node[part] = {}
+            elif not isinstance(child, dict):
+                raise SpecError(f"{'.'.join(parts[:i + 1])}: is {_fmt(child)}, not a mapping; cannot set {key}")
+            node = child
+        node[parts[-1]] = value
+    return yaml.safe_dump(data, sort_keys=False, default_flow_style=None, allow_unicode=True)
+
+
 def load_spec(path: str | Path) -> LoadedSpec:
     """Read, parse and validate a spec file, including the files it refers to (a CSV force)."""
     path = Path(path)

@@ -419,6 +419,37 @@ def loop_checks(res: LoopResult, y_mm: np.ndarray, decay_limit: float, lam: floa
     return out
 
 
+def plant_checks(setup: VerificationSetup, K: np.ndarray, truth: Plant, lam: float, decay_limit: float,
+                 sensing_noise=None) -> list[Check]:
+    """The loop certificate of ``K`` for one truth plant, the nominal plant ``setup.plant`` kept as
+    the model of the calibration and the observer: the checks of the uncertainty section for a
+    single plant (continuous spectral abscissa and H-inf norm, sampled-data decay and l2 gain,
+    self-sensed rig decay and noise), on the dense grid, one :class:`Check` each in the order of
+    :data:`UNCERTAIN_METRICS`.  Like the uncertainty section, this verifies one sampled plant; it
+    proves nothing between samples.
+
+    Parameters
+    ----------
+    setup : VerificationSetup
+        Of the nominal design (its ``settings`` may come from a spec with other rig hardware).
+    K : (n_m,)
+    truth : Plant
+    lam, decay_limit : float
+        lambda of (24) and the design's decay limit (``Verification.decay_limit_per_s``).
+    sensing_noise : SensingNoise, optional
+        Measured on the nominal plant when not given (:func:`loop_metrics`).
+    """
+    K = np.asarray(K, dtype=float)
+    yd = setup.aug_dense.y_mm
+    _, alpha, hinf = continuous_loop(truth, setup.profile, setup.shaping, K, yd)
+    v, w = _worst(alpha, yd)
+    checks = [Check("continuous closed-loop spectral abscissa (1/s)", v, "<", 0.0, bool(v < 0.0), w)]
+    v, w = _worst(hinf, yd)
+    checks.append(Check("continuous H-inf norm f -> z", v, "<=", lam, bool(v <= lam), w))
+    res = loop_metrics(setup, K, yd, truth=truth, sensing_noise=sensing_noise, diagnostics=False)
+    return checks + loop_checks(res, yd, decay_limit, lam, setup.settings.u_range_kV2)
+
+
 def _worst_norm_over_samples(systems: list, gamma: float, M: int) -> tuple[np.ndarray, np.ndarray]:
     """H-infinity norms of S batches of M systems, screened: (values (S, M), exact mask (S, M)).
 

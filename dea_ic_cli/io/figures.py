@@ -635,3 +635,78 @@ def _sensing_figure(design: Design, runs: list[tuple[str, Trace]], metrics: dict
         if ax.get_legend_handles_labels()[0]:
             _legend_right(ax)
     return _save(fig, path)
+
+
+# ---------------------------------------------------------------------------------------------
+# Studies (dea-ic montecarlo, dea-ic sweep): from the study's table
+# ---------------------------------------------------------------------------------------------
+STUDY_METRICS = ("rms_e_i_mm", "peak_e_i_mm", "settling_max_s", "sensing_rms_mm", "saturation_share", "peak_v_kV")
+"""Metrics drawn per study (columns of the study table)."""
+
+OUTCOME_COLORS = {"completed": "tab:green", "saturated": "tab:orange", "left_domain": "tab:red",
+                  "diverged": "tab:purple", "design_failed": "0.5", "error": "black"}
+
+_UNIT_SUFFIXES = (("_mm", "mm"), ("_s", "s"), ("_kV", "kV"), ("_share", "-"))
+
+
+def _column_label(name: str) -> str:
+    """'rms_e_i_mm' -> 'rms e_i [mm]'; a spec key keeps its last part with its unit suffix."""
+    short = name.rsplit(".", 1)[-1]
+    for suffix, unit in _UNIT_SUFFIXES:
+        if short.endswith(suffix):
+            return _label(short[: -len(suffix)].replace("_", " ") if suffix != "_share" else short.replace("_", " "),
+                          unit)
+    return short
+
+
+def study_figures(cols: dict[str, list], params: list[str], kind: str, title: str, out_dir: str | Path) -> list[Path]:
+    """study_distributions.png (histogram of each metric, per mode) and, for every varied
+    parameter, study_vs_<parameter>.png (each metric against it, coloured by outcome)."""
+    out_dir = Path(out_dir)
+    modes = list(dict.fromkeys(cols["mode"]))
+    outcome = np.array(cols["outcome"], dtype=object)
+    mode_col = np.array(cols["mode"], dtype=object)
+    paths = []
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7), constrained_layout=True)
+    for ax, name in zip(axes.ravel(), STUDY_METRICS):
+        vals = np.array(cols[name], dtype=float)
+        for k, mode in enumerate(modes):
+            v = vals[(mode_col == mode) & np.isfinite(vals)]
+            if v.size:
+                ax.hist(v, bins=min(30, max(5, v.size // 4)), alpha=0.6, **_mode_style(mode, k))
+        never = int(np.sum(np.isinf(vals))) if name == "settling_max_s" else 0
+        ax.set_xlabel(_column_label(name) + (f" ({never} runs never settled)" if never else ""))
+        ax.set_ylabel("runs")
+        ax.grid(alpha=0.3)
+    axes.ravel()[0].legend(fontsize=8)
+    counts = ", ".join(f"{o} {int((outcome == o).sum())}" for o in OUTCOME_COLORS if (outcome == o).any())
+    fig.suptitle(textwrap.fill(f"{title}: metric distributions ({len(outcome)} runs: {counts})", TITLE_WRAP_CHARS))
+    paths.append(_save(fig, out_dir / "study_distributions.png"))
+    for p in params:
+        x = np.array([float(v) if v is not None and not isinstance(v, str) else np.nan for v in cols[p]], dtype=float)
+        categorical = not np.isfinite(x).any()
+        if categorical:  # a sweep over words (profile.kind): categories on the axis
+            cats = list(dict.fromkeys(str(v) for v in cols[p]))
+            x = np.array([cats.index(str(v)) for v in cols[p]], dtype=float)
+        fig, axes = plt.subplots(2, 3, figsize=(13, 7), constrained_layout=True)
+        for ax, name in zip(axes.ravel(), STUDY_METRICS):
+            vals = np.array(cols[name], dtype=float)
+            for k, mode in enumerate(modes):
+                for o, color in OUTCOME_COLORS.items():
+                    sel = (mode_col == mode) & (outcome == o) & np.isfinite(vals)
+                    if sel.any():
+                        ax.scatter(x[sel], vals[sel], s=14, color=color, marker="o" if k == 0 else "^",
+                                   alpha=0.8, label=f"{mode}: {o}")
+            ax.set_xlabel(_column_label(p) if not categorical else p.rsplit(".", 1)[-1])
+            ax.set_ylabel(_column_label(name))
+            if categorical:
+                ax.set_xticks(range(len(cats)), cats)
+            ax.grid(alpha=0.3)
+        handles, labels = axes.ravel()[0].get_legend_handles_labels()
+        if handles:
+            fig.legend(handles, labels, loc="outside lower center", ncol=min(6, len(labels)), fontsize=8)
+        fig.suptitle(textwrap.fill(f"{title}: metrics against {p} (colour: outcome; settling 'never' and failed "
+                                   f"runs without the metric are not drawn)", TITLE_WRAP_CHARS))
+        safe = p.replace(".", "_").replace("/", "_")
+        paths.append(_save(fig, out_dir / f"study_vs_{safe}.png"))
+    return paths
