@@ -489,7 +489,6 @@ def _study_progress(label: str):
 def _run_study(plan, scheduler, workers, as_json: bool, label: str) -> None:
     from .studies.run import run_study
 
-    todo = len(plan.tasks)
     update, bar = _study_progress(label)
     if not as_json:
         typer.echo(f"{plan.kind}: {plan.study['samples']} samples x {len(plan.study['modes'])} mode(s) "
@@ -503,7 +502,7 @@ def _run_study(plan, scheduler, workers, as_json: bool, label: str) -> None:
         typer.echo(json.dumps(json.loads(json.dumps(res.summary, default=str).replace("NaN", "null")
                                          .replace("Infinity", "null")), indent=1))
     else:
-        typer.echo(f"ran {res.ran} of {todo} samples to run ({res.reused} already stored)")
+        typer.echo(f"ran {res.ran} samples ({res.reused} already stored)")
         for mode, m in res.summary["modes"].items():
             lo, hi = m["failure_rate_95ci"]
             outcomes = ", ".join(f"{o} {c}" for o, c in m["outcomes"].items() if c)
@@ -543,6 +542,8 @@ def montecarlo(target: str | None = typer.Argument(None, help="Spec file or resu
                out: Path = typer.Option(DEFAULT_OUT, "--out", help="Results root."),
                study: str = typer.Option("montecarlo", "--study", help="Study folder inside the experiment's results."),
                store_traces: bool = typer.Option(False, "--store-traces", help="Keep every run's traces (traces/*.h5)."),
+               certificate: str = typer.Option("dense", "--certificate", help="Per-sample loop certificate on the "
+                                                                              "dense grid, the design grid, or off."),
                as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON.")):
     """Robustness of the stored design: emulate it on truth plants drawn from distributions.
 
@@ -554,7 +555,7 @@ def montecarlo(target: str | None = typer.Argument(None, help="Spec file or resu
     """
     def go():
         from .studies.run import plan_montecarlo
-        plan = plan_montecarlo(target, out, vary, n, seeds, seed, modes, duration, study, store_traces)
+        plan = plan_montecarlo(target, out, vary, n, seeds, seed, modes, duration, study, store_traces, certificate)
         _run_study(plan, scheduler, workers, as_json, "montecarlo")
     _run(go)
 

@@ -25,7 +25,11 @@ from dea_ic_cli.studies.tasks import OUTCOMES
 MC_N = 100
 MC_DURATION_S = 0.5
 """The 100-draw Monte-Carlo of specs/fig8a.yaml: half a second of the rig per draw (its 0.1 Hz sine
-moves little in that time; the runs are about the truth's calibration and loop, not the tracking)."""
+moves little in that time; the runs are about the truth's calibration and loop, not the tracking).
+The per-sample certificate is evaluated on the design grid (50 points; the dense grid takes ten
+times as long)."""
+
+MC_VARY = ("plant.reference.C10_MPa=5%", "plant.reference.xi=[0.68,0.72]")
 
 # ---------------------------------------------------------------------------------------------
 # Statistics against reference values
@@ -129,17 +133,15 @@ def test_a_100_draw_montecarlo_of_a_shipped_spec(tmp_path):
     spec = tmp_path / "fig8a.yaml"
     spec.write_text((SPECS_DIR / "fig8a.yaml").read_text())
     t0 = time.perf_counter()
-    res = _cli(["montecarlo", "fig8a.yaml", "--n", str(MC_N), "--vary", "plant.reference.C10_MPa=5%",
-                "--vary", "plant.reference.xi=[0.68,0.72]", "--vary", "sensing.noise_v_V=[0.1,0.4]",
-                "--duration", str(MC_DURATION_S), "--workers", "2", "--json"], tmp_path)
+    res = _cli(["montecarlo", "fig8a.yaml", "--n", str(MC_N)] + [a for v in MC_VARY for a in ("--vary", v)] +
+               ["--duration", str(MC_DURATION_S), "--workers", "2", "--certificate", "design", "--json"], tmp_path)
     wall = time.perf_counter() - t0
     assert res.returncode == 0, res.stderr
     folder = tmp_path / "results" / "fig8a" / "montecarlo"
     table = read_table(folder / "table.parquet")
     assert len(table["sample"]) == MC_N and sorted(table["sample"]) == list(range(MC_N))
     assert set(table["outcome"]) <= set(OUTCOMES)
-    for key, (lo, hi) in {"plant.reference.C10_MPa": (0.1615, 0.1785), "plant.reference.xi": (0.68, 0.72),
-                          "sensing.noise_v_V": (0.1, 0.4)}.items():
+    for key, (lo, hi) in {"plant.reference.C10_MPa": (0.1615, 0.1785), "plant.reference.xi": (0.68, 0.72)}.items():
         v = np.array(table[key])
         assert np.all((v >= lo) & (v <= hi)) and np.ptp(v) > 0.8 * (hi - lo)  # spread over the box
     assert len(set(table["noise_seed"])) == MC_N  # one noise realisation each
@@ -161,9 +163,8 @@ def test_a_100_draw_montecarlo_of_a_shipped_spec(tmp_path):
     cwd = os.getcwd()
     os.chdir(tmp_path)
     try:
-        plan = plan_montecarlo("fig8a.yaml", Path("results"), ["plant.reference.C10_MPa=5%",
-                               "plant.reference.xi=[0.68,0.72]", "sensing.noise_v_V=[0.1,0.4]"], MC_N, 1, 0, None,
-                               MC_DURATION_S, "montecarlo", False)
+        plan = plan_montecarlo("fig8a.yaml", Path("results"), list(MC_VARY), MC_N, 1, 0, None, MC_DURATION_S,
+                               "montecarlo", False, "design")
     finally:
         os.chdir(cwd)
     again = run_montecarlo_sample(plan.tasks[7])
@@ -234,11 +235,11 @@ def test_an_interrupted_study_resumes_where_it_stopped(tmp_path):
     assert 2 <= len(first) < n, "the study must be stopped part-way for this test to mean anything"
     res = _cli(args, tmp_path)
     assert res.returncode == 0, res.stderr
-    assert f"ran {n - len(first)} of {n - len(first)} samples to run ({len(first)} already stored)" in res.stdout
+    assert f"ran {n - len(first)} samples ({len(first)} already stored)" in res.stdout
     after = _fragments(folder)
     assert len(after) == n and all(after[k] == t for k, t in first.items())  # stored samples not rewritten
     res = _cli(args, tmp_path)  # nothing left to run: no cluster starts
-    assert f"ran 0 of 0 samples to run ({n} already stored)" in res.stdout
+    assert f"ran 0 samples ({n} already stored)" in res.stdout
 
 
 @pytest.mark.slow
@@ -264,7 +265,8 @@ def test_a_failing_sample_is_recorded_and_the_others_run(tmp_path):
     are errors with that reason; the others run; the command exits 7."""
     spec = write_spec(tmp_path, "lin", FAST_DESIGN + QUICK_RUN + "profile: {k_star_N_per_mm: 0.2}\n")
     res = _cli(["montecarlo", spec.name, "--n", "8", "--vary", "plant.reference.r_out_mm=[5.5,11.0]",
-                "--duration", "0.3", "--workers", "2", "--modes", "ideal"], tmp_path)
+                "--vary", "sensing.noise_v_V=N(0.2,0.05)", "--duration", "0.3", "--workers", "2", "--modes", "ideal"],
+               tmp_path)
     assert res.returncode == 7, res.stderr
     table = read_table(tmp_path / "results" / "lin" / "montecarlo" / "table.parquet")
     r_out = np.array(table["plant.reference.r_out_mm"])

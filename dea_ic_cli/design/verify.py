@@ -420,7 +420,7 @@ def loop_checks(res: LoopResult, y_mm: np.ndarray, decay_limit: float, lam: floa
 
 
 def plant_checks(setup: VerificationSetup, K: np.ndarray, truth: Plant, lam: float, decay_limit: float,
-                 sensing_noise=None) -> list[Check]:
+                 sensing_noise=None, y_mm: np.ndarray | None = None) -> list[Check]:
     """The loop certificate of ``K`` for one truth plant, the nominal plant ``setup.plant`` kept as
     the model of the calibration and the observer: the checks of the uncertainty section for a
     single plant (continuous spectral abscissa and H-inf norm, sampled-data decay and l2 gain,
@@ -438,9 +438,12 @@ def plant_checks(setup: VerificationSetup, K: np.ndarray, truth: Plant, lam: flo
         lambda of (24) and the design's decay limit (``Verification.decay_limit_per_s``).
     sensing_noise : SensingNoise, optional
         Measured on the nominal plant when not given (:func:`loop_metrics`).
+    y_mm : (M,), optional
+        Frozen points (default: the dense verification grid; a study may take the design grid,
+        ten times coarser and faster, at the price of missing narrow bad spots between its points).
     """
     K = np.asarray(K, dtype=float)
-    yd = setup.aug_dense.y_mm
+    yd = setup.aug_dense.y_mm if y_mm is None else np.asarray(y_mm, dtype=float)
     _, alpha, hinf = continuous_loop(truth, setup.profile, setup.shaping, K, yd)
     v, w = _worst(alpha, yd)
     checks = [Check("continuous closed-loop spectral abscissa (1/s)", v, "<", 0.0, bool(v < 0.0), w)]

@@ -30,6 +30,11 @@ STUDY_WARMUP_SHARE = 0.3
 """With ``--duration`` shorter than the spec's warm-up, the metrics skip this share of the run
 instead (the spec's warm-up is kept when it is shorter than the run)."""
 
+CERTIFICATE_GRIDS = ("dense", "design", "off")
+"""Where the per-sample loop certificate is evaluated: the dense verification grid (as ``design``
+verifies), the design grid (ten times coarser: a tenth of the time, but it can miss a narrow bad
+spot between its points) or not at all."""
+
 TRANSIENT_ERRORS = ("KilledWorker", "CancelledError", "FutureCancelledError", "CommClosedError")
 """Exceptions that say a sample's worker or connection was lost, not that the sample fails: such a
 sample is recorded as an error and run again by the next invocation."""
@@ -93,7 +98,7 @@ def study_folder(results_dir: Path, name: str) -> StudyFolder:
 # ---------------------------------------------------------------------------------------------
 def plan_montecarlo(target: str | None, out: Path, vary: list[str], n: int, seeds: int, seed: int,
                     modes: str | None, duration_s: float | None, study: str, store_traces: bool,
-                    certificate: bool = True) -> Plan:
+                    certificate: str = "dense") -> Plan:
     """The samples of a Monte-Carlo study of ``target`` (spec file, results folder or current)."""
     from ..identity import check_design_for_spec, spec_identity
     from ..io.hdf5 import read_design
@@ -110,6 +115,8 @@ def plan_montecarlo(target: str | None, out: Path, vary: list[str], n: int, seed
                          f"realisations per draw")
     if seed < 0:
         raise UsageError(f"--seed: {seed}; allowed: a non-negative integer")
+    if certificate not in CERTIFICATE_GRIDS:
+        raise UsageError(f"--certificate: {certificate!r}; allowed: {', '.join(CERTIFICATE_GRIDS)}")
     run_modes = parse_modes(modes, ("rig",))
     exp = resolve_target(target, out)
     if exp.design_path.exists():
@@ -163,8 +170,8 @@ def plan_montecarlo(target: str | None, out: Path, vary: list[str], n: int, seed
     info = dict(kind="montecarlo", spec_name=loaded.name, spec=spec_path or "(text stored in design.h5)",
                 design=str(exp.design_path), design_sha256=df.design_sha256, code_version=version,
                 distributions=[x.describe() for x in dists], vary=list(vary), n=n, seeds=seeds, seed=seed,
-                modes=list(run_modes), duration_s=dur, warmup_s=warm, samples=len(keys), keys=keys,
-                command="dea-ic montecarlo")
+                modes=list(run_modes), duration_s=dur, warmup_s=warm, certificate=certificate, samples=len(keys),
+                keys=keys, command="dea-ic montecarlo")
     return Plan("montecarlo", folder, params, tasks, info, store_traces, pre_failed)
 
 

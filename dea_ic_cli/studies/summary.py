@@ -105,6 +105,8 @@ def write_table(cols: dict[str, list], root: Path) -> tuple[Path, Path]:
 
     fields = []
     for name, values in cols.items():
+        if {type(v) for v in values if not _missing(v)} == {bool}:  # a flag: missing entries are null
+            values = [None if _missing(v) else v for v in values]
         fields.append(pa.array(values, type=_arrow_type(name, values)))
     table = pa.table(dict(zip(cols, fields)))
     pq_path, csv_path = root / "table.parquet", root / "table.csv"
@@ -113,6 +115,10 @@ def write_table(cols: dict[str, list], root: Path) -> tuple[Path, Path]:
     with atomic_output(csv_path) as tmp:
         pacsv.write_csv(table, tmp)
     return pq_path, csv_path
+
+
+def _missing(v) -> bool:
+    return v is None or (isinstance(v, float) and math.isnan(v))
 
 
 def _arrow_type(name: str, values: list):

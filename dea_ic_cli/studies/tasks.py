@@ -59,7 +59,9 @@ class MonteCarloTask:
     """One Monte-Carlo sample: the nominal spec, the truth's overrides and the nominal design's numbers.
 
     ``overrides`` (YAML path -> value) set the truth parameters, the noise seed and the duration;
-    the nominal spec stays the model (design, calibration, observer).
+    the nominal spec stays the model (design, calibration, observer).  ``certificate`` is the grid
+    of the per-sample loop certificate: 'dense' (the verification grid), 'design' (the design grid)
+    or 'off'.
     """
 
     key: str
@@ -75,7 +77,7 @@ class MonteCarloTask:
     decay_limit_per_s: float
     modes: tuple[str, ...]
     code_version: str
-    certificate: bool = True
+    certificate: str = "dense"
     design_path: str = ""
     traces_path: str = ""
 
@@ -222,7 +224,7 @@ def run_montecarlo_sample(task: MonteCarloTask) -> dict[str, Any]:
         frag.runs = _error_runs(task.modes, _reason(exc))
         frag.wall_s = time.perf_counter() - t0
         return frag.as_dict()
-    if task.certificate:
+    if task.certificate != "off":
         frag.certificate = _certificate(task, nom, truth_loaded, truth)
     frag.runs, frag.traces = _emulate(task, nom, truth_loaded, truth)
     frag.wall_s = time.perf_counter() - t0
@@ -237,7 +239,8 @@ def _certificate(task: MonteCarloTask, nom: _Nominal, truth_loaded, truth) -> di
         ts = truth_loaded.spec
         setup = dataclasses.replace(nom.verification, settings=LoopSettings.from_spec(ts))
         noise = _sensing_noise(task.spec_text, task.spec_path, ts.sensing, ts.rig, ts.v_max_kV)
-        checks = plant_checks(setup, np.asarray(task.K), truth, task.lam, task.decay_limit_per_s, noise)
+        grid = nom.verification.aug_grid.y_mm if task.certificate == "design" else None
+        checks = plant_checks(setup, np.asarray(task.K), truth, task.lam, task.decay_limit_per_s, noise, y_mm=grid)
     except Exception as exc:
         return dict(passed=None, binding="", reason=_reason(exc), **{m: math.nan for m in CERT_METRICS})
     failed = [c for c in checks if not c.passed]
