@@ -35,10 +35,11 @@ lint: $(STAMP)  ## ruff on the package and tests, mypy on the core (model, desig
 	$(BIN)/ruff check dea_ic_cli tests docs benchmarks
 	$(BIN)/mypy
 
-bench: $(STAMP)  ## design, simulation and verification benchmarks -> benchmarks/out/
+bench: $(STAMP)  ## design, simulation, verification and study benchmarks -> benchmarks/out/
 	$(BIN)/python benchmarks/bench_design.py
 	$(BIN)/python benchmarks/bench_sim.py
 	$(BIN)/python benchmarks/bench_verify.py
+	$(BIN)/python benchmarks/bench_studies.py
 
 all: $(STAMP)  ## design -> simulate -> report every spec in specs/ (skips up-to-date results)
 	$(BIN)/dea-ic batch specs --out $(OUT) --jobs $(JOBS)

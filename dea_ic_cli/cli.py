@@ -498,9 +498,10 @@ def _run_study(plan, scheduler, workers, as_json: bool, label: str) -> None:
     finally:
         if bar is not None:
             bar.stop()
-    if as_json:
-        typer.echo(json.dumps(json.loads(json.dumps(res.summary, default=str).replace("NaN", "null")
-                                         .replace("Infinity", "null")), indent=1))
+    if as_json:  # the summary.json text: strict JSON, NaN and inf spelled "nan", "inf"
+        from .studies.store import dumps
+
+        typer.echo(dumps(res.summary).rstrip("\n"))
     else:
         typer.echo(f"ran {res.ran} samples ({res.reused} already stored)")
         for mode, m in res.summary["modes"].items():
