@@ -11,6 +11,10 @@ Writes benchmarks/out/studies.txt.
 from __future__ import annotations
 
 import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ[_var] = "1"  # as in the workers (studies.executor.THREAD_ENV): the in-process reference is one core too
+import logging
 import shutil
 import statistics
 import sys
@@ -40,8 +44,9 @@ def _run(plan, workers: int):
         ex.run(run_montecarlo_sample, plan.tasks, lambda t, f, e: frags.append(f if e is None else e))
         t2 = time.perf_counter()
     bad = [f for f in frags if isinstance(f, BaseException)]
+    bad += [r["reason"] for f in frags if not isinstance(f, BaseException) for r in f["runs"] if r["outcome"] == "error"]
     if bad:
-        raise RuntimeError(f"{len(bad)} tasks failed: {bad[0]!r}")
+        raise RuntimeError(f"{len(bad)} samples could not run: {bad[0]!r}")
     return t1 - t0, t2 - t1, frags
 
 
@@ -64,6 +69,7 @@ def main() -> int:
     from dea_ic_cli.studies.summary import build_table, summarise
     from dea_ic_cli.studies.tasks import run_montecarlo_sample
 
+    logging.getLogger("dea_ic_cli").setLevel(logging.ERROR)  # runs that leave the domain are outcomes here
     tmp = Path(tempfile.mkdtemp(prefix="bench-studies-"))
     try:
         shutil.copy(SPEC, tmp / SPEC.name)
