@@ -10,17 +10,17 @@ Writes benchmarks/out/studies.txt.
 
 from __future__ import annotations
 
-import os
-
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
-    os.environ[_var] = "1"  # as in the workers (studies.executor.THREAD_ENV): the in-process reference is one core too
 import logging
+import os
 import shutil
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ[_var] = "1"  # before numpy loads (in main): one thread, as in the workers (studies.executor.THREAD_ENV)
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = ROOT / "specs/fig8a.yaml"
