@@ -30,6 +30,13 @@ log = logging.getLogger(__name__)
 THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
 """Set in every local worker before it imports numpy or numba: one process per core, one thread each."""
 
+UNSET_PRE_SPAWN = ("MALLOC_TRIM_THRESHOLD_",)
+"""Dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536 in its workers (to hand freed memory back to the
+system at once); the certificate allocates and frees arrays of tens of MB per sample, and with that
+setting every sample pays the page faults again: a Monte-Carlo sample took 1.00 s instead of
+0.42 s (fig8a, 5 s rig run and dense certificate, measured in one process with and without it).
+The local cluster's workers keep glibc's own (adaptive) threshold."""
+
 CONNECT_TIMEOUT_S = 10.0
 """How long to wait for an existing scheduler (``--scheduler``) to answer."""
 
@@ -115,8 +122,13 @@ class StudyExecutor:
                     raise UsageError(f"--scheduler {self.scheduler}: no Dask scheduler answers there ({exc}); allowed: "
                                      f"the address a running 'dask scheduler' prints, e.g. tcp://host:8786") from None
             else:
-                self.cluster = LocalCluster(n_workers=self.n_workers, threads_per_worker=1, processes=True,
-                                            dashboard_address=None, silence_logs=logging.ERROR, env=dict(THREAD_ENV))
+                import dask
+
+                unset = {f"distributed.nanny.pre-spawn-environ.{k}": None for k in UNSET_PRE_SPAWN}
+                with dask.config.set(unset):
+                    self.cluster = LocalCluster(n_workers=self.n_workers, threads_per_worker=1, processes=True,
+                                                dashboard_address=None, silence_logs=logging.ERROR,
+                                                env=dict(THREAD_ENV))
                 self.client = Client(self.cluster)
                 self.client.wait_for_workers(self.n_workers, timeout=WORKER_START_TIMEOUT_S)
                 self.worker_pids = sorted(self.client.run(os.getpid).values())
