@@ -27,6 +27,9 @@ SPEC = ROOT / "specs/fig8a.yaml"
 N_DRAWS = 100
 DURATION_S = 5.0
 VARY = ["plant.reference.C10_MPa=5%", "plant.reference.xi=[0.68,0.72]", "sensing.noise_v_V=[0.1,0.4]"]
+LEG_ORDER = (1, 2, 2, 1)
+"""The study runs with 1 and 2 workers, twice each, alternated; the faster of each pair is reported
+(the machine is shared: other processes take cores at times)."""
 N_EMPTY = 400
 N_INPROCESS = 10
 """Real tasks timed in this process without Dask (after one warm-up task that loads the caches)."""
@@ -85,7 +88,11 @@ def main() -> int:
             per.append(time.perf_counter() - t0)
         inproc = statistics.mean(per)
         t_in = time.perf_counter() - t
-        results = {w: _run(plan, w) for w in (1, 2)}
+        legs = []  # alternated, so that a change of the machine's load shows rather than biases one side
+        for w in LEG_ORDER:
+            load = os.getloadavg()[0]
+            legs.append((w, load, _run(plan, w)))
+        results = {w: min((r for ww, _, r in legs if ww == w), key=lambda r: r[1]) for w in (1, 2)}
         empty = {w: _overhead(w) for w in (1, 2)}
         cols = build_table(results[2][2], plan.params, "montecarlo")
         same = sorted((f["key"], f["runs"][0]["rms_e_i_mm"]) for f in results[1][2]) == \
@@ -98,14 +105,17 @@ def main() -> int:
     lines = [f"dea-ic study benchmark: Monte-Carlo of {SPEC.name}, {N_DRAWS} draws, rig {DURATION_S:g} s each, loop "
              f"certificate per draw on the dense grid; varied: {', '.join(VARY)}; {cores} cores (shared machine: "
              f"load average at the end {os.getloadavg()[0]:.1f})",
-             f"one process, no Dask: {inproc:.3f} s per sample (mean of {N_INPROCESS}, {t_in:.1f} s)",
-             f"{'workers':>8s} {'start-up s':>11s} {'study wall s':>13s} {'runs/s':>8s} {'speed-up':>9s} "
-             f"{'overhead/task ms':>17s}"]
+             f"one process, no Dask: {inproc:.3f} s per sample (mean of {N_INPROCESS}, {t_in:.1f} s)"]
+    for w, load, (start, wall, _) in legs:
+        lines.append(f"  leg: {w} worker(s), load average before {load:.1f}: start-up {start:.2f} s, study {wall:.2f} s, "
+                     f"{N_DRAWS / wall:.2f} runs/s")
+    lines.append(f"best of each: {'workers':>8s} {'start-up s':>11s} {'study wall s':>13s} {'runs/s':>8s} "
+                 f"{'speed-up':>9s} {'overhead/task ms':>17s}")
     base = N_DRAWS / results[1][1]
     for w, (start, wall, _) in results.items():
         rate = N_DRAWS / wall
         over = (wall * w / N_DRAWS - inproc) * 1e3  # worker-seconds per task beyond the in-process time
-        lines.append(f"{w:8d} {start:11.2f} {wall:13.2f} {rate:8.2f} {rate / base:9.2f} {over:17.1f}")
+        lines.append(f"{'':14s}{w:8d} {start:11.2f} {wall:13.2f} {rate:8.2f} {rate / base:9.2f} {over:17.1f}")
     lines.append(f"empty tasks ({N_EMPTY}): " + "; ".join(
         f"{w} worker(s): start-up {s:.2f} s, {1e3 * p:.2f} ms per task" for w, (s, p) in empty.items()))
     lo, hi = summary["failure_rate_95ci"]
