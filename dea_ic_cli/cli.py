@@ -494,7 +494,8 @@ def _run_study(plan, scheduler, workers, as_json: bool, label: str) -> None:
         typer.echo(f"{plan.kind}: {plan.study['samples']} samples x {len(plan.study['modes'])} mode(s) "
                    f"({', '.join(plan.study['modes'])}), {plan.study['duration_s']:g} s each  ->  {plan.folder.root}")
     try:
-        res = run_study(plan, scheduler, workers, update)
+        res = run_study(plan, scheduler, workers, update, _state["lock_timeout_s"],
+                        on_wait=lambda msg: typer.echo(f"note: {msg}", err=True))
     finally:
         if bar is not None:
             bar.stop()
@@ -556,7 +557,8 @@ def montecarlo(target: str | None = typer.Argument(None, help="Spec file or resu
     """
     def go():
         from .studies.run import plan_montecarlo
-        plan = plan_montecarlo(target, out, vary, n, seeds, seed, modes, duration, study, store_traces, certificate)
+        plan = plan_montecarlo(target, out, vary, n, seeds, seed, modes, duration, study, store_traces, certificate,
+                               _state["lock_timeout_s"], on_wait=lambda msg: typer.echo(f"note: {msg}", err=True))
         _run_study(plan, scheduler, workers, as_json, "montecarlo")
     _run(go)
 

@@ -80,7 +80,7 @@ def test_bad_vary_is_one_line_and_exit_2(tmp_path, vary, message):
     assert res.code == 2, res.err
     lines = res.err.strip().splitlines()
     assert len(lines) == 1 and re.search(message, lines[0]), lines
-    assert not (tmp_path / "results").exists()  # refused before any design or run
+    assert not (tmp_path / "results" / "lin").exists()  # refused before any design or run
 
 
 def test_the_same_key_twice_and_no_vary_are_refused(tmp_path):
@@ -113,7 +113,7 @@ def test_bad_grid_is_one_line_and_exit_2(tmp_path, args, message):
     assert res.code == 2, res.err
     lines = res.err.strip().splitlines()
     assert len(lines) == 1 and re.search(message, lines[0]), lines
-    assert not (tmp_path / "results").exists()
+    assert not (tmp_path / "results" / "lin").exists()
 
 
 # ---------------------------------------------------------------------------------------------

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import SpecError, UsageError
+from ..workspace import LOCK_TIMEOUT_S, experiment_lock
 from .params import Distribution, GridAxis, draw_sample, grid_points, noise_seed, overrides_for
 from .store import StudyFolder, sample_key
 from .tasks import MonteCarloTask, SweepTask, run_montecarlo_sample, run_sweep_point
@@ -98,15 +99,12 @@ def study_folder(results_dir: Path, name: str) -> StudyFolder:
 # ---------------------------------------------------------------------------------------------
 def plan_montecarlo(target: str | None, out: Path, vary: list[str], n: int, seeds: int, seed: int,
                     modes: str | None, duration_s: float | None, study: str, store_traces: bool,
-                    certificate: str = "dense") -> Plan:
-    """The samples of a Monte-Carlo study of ``target`` (spec file, results folder or current)."""
-    from ..identity import check_design_for_spec, spec_identity
-    from ..io.hdf5 import read_design
-    from ..pipeline import design_step, raise_for_design_status, spec_for
-    from ..provenance import code_version
-    from ..spec import load_spec
+                    certificate: str = "dense", lock_timeout_s: float = LOCK_TIMEOUT_S, on_wait=None) -> Plan:
+    """The samples of a Monte-Carlo study of ``target`` (spec file, results folder or current).
+
+    Designs first when the experiment has no design.h5 (holding the experiment's lock, like
+    ``dea-ic design``); a bad argument is refused before that."""
     from ..workspace import resolve_target
-    from .params import parse_vary
 
     if not 1 <= n <= 1_000_000:
         raise UsageError(f"--n: {n}; allowed: 1 to 1000000 draws")
@@ -119,6 +117,20 @@ def plan_montecarlo(target: str | None, out: Path, vary: list[str], n: int, seed
         raise UsageError(f"--certificate: {certificate!r}; allowed: {', '.join(CERTIFICATE_GRIDS)}")
     run_modes = parse_modes(modes, ("rig",))
     exp = resolve_target(target, out)
+    with experiment_lock(exp.results_dir, "montecarlo", lock_timeout_s, on_wait):
+        return _plan_montecarlo(exp, out, vary, n, seeds, seed, run_modes, duration_s, study, store_traces,
+                                certificate)
+
+
+def _plan_montecarlo(exp, out, vary, n, seeds, seed, run_modes, duration_s, study, store_traces, certificate) -> Plan:
+    """:func:`plan_montecarlo` with the experiment's lock held (it may design, and reads design.h5)."""
+    from ..identity import check_design_for_spec, spec_identity
+    from ..io.hdf5 import read_design
+    from ..pipeline import design_step, raise_for_design_status, spec_for
+    from ..provenance import code_version
+    from ..spec import load_spec
+    from .params import parse_vary
+
     if exp.design_path.exists():
         df = read_design(exp.design_path)
         loaded, _ = spec_for(exp, df)
@@ -223,12 +235,19 @@ def _lost_fragment(task, modes, exc: BaseException, kind: str) -> dict[str, Any]
 
 
 def run_study(plan: Plan, scheduler: str | None, workers: int | None,
-              on_progress: Callable[[int, int, dict[str, Any] | None], None] | None = None) -> StudyResult:
+              on_progress: Callable[[int, int, dict[str, Any] | None], None] | None = None,
+              lock_timeout_s: float = LOCK_TIMEOUT_S, on_wait=None) -> StudyResult:
     """Run the samples of ``plan`` not yet stored, then write the table, summary and figures.
 
     ``on_progress(done, total, fragment)`` is called once before the run (fragment None) and after
-    every sample stored.
+    every sample stored.  The study folder's lock is held throughout (one run of a study at a time;
+    the experiment's own results stay free for other commands).
     """
+    with experiment_lock(plan.folder.root, plan.kind, lock_timeout_s, on_wait):
+        return _run_study(plan, scheduler, workers, on_progress)
+
+
+def _run_study(plan: Plan, scheduler: str | None, workers: int | None, on_progress) -> StudyResult:
     from .executor import StudyExecutor
     from .summary import build_table, summarise, write_summary, write_table
 
