@@ -83,6 +83,9 @@ class Row:
     def failed(self) -> bool:
         return bool(self.error)
 
+    def as_dict(self) -> dict:
+        return asdict(self)
+
 
 def _limit_threads() -> None:
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -375,3 +378,17 @@ def summary_csv(rows: list[Row]) -> str:
     for r in rows:
         w.writerow({k: _cell(v) for k, v in asdict(r).items()})
     return buf.getvalue()
+
+
+def write_summaries(rows: list[Row], out: Path) -> dict[str, Path]:
+    """Write summary.md, summary.csv and index.html (the batch as a page, :mod:`dea_ic_cli.io.page`)
+    under ``out``, each atomically; return their paths."""
+    from .io.hdf5 import dea_ic_version
+    from .io.page import batch_page
+    from .workspace import atomic_write_text
+
+    paths = {"markdown": out / "summary.md", "csv": out / "summary.csv", "html": out / "index.html"}
+    atomic_write_text(paths["markdown"], summary_markdown(rows))
+    atomic_write_text(paths["csv"], summary_csv(rows))
+    atomic_write_text(paths["html"], batch_page(rows, out, dea_ic_version()))
+    return paths

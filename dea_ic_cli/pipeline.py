@@ -34,9 +34,16 @@ from .spec import LoadedSpec, load_spec, parse_spec
 from .workspace import Experiment, experiment_for_spec
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from .design.synthesis import Design
     from .io.hdf5 import DesignFile
+    from .model.statics import Statics
     from .sim.trace import Metrics
+
+    RunProgress = Callable[[str, float], Callable[[float], None]]
+    """Called with (mode, duration_s) before each run; returns a function called with the
+    simulated time reached (s) after each block of stored samples."""
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +73,21 @@ def check_model(loaded: LoadedSpec) -> None:
         _, y_dense = grids(loaded.spec)
         check_plant_on_domain(plant, y_dense)
         check_profile_on_domain(profile, y_dense)
+
+
+def statics_step(spec_path: Path) -> tuple[LoadedSpec, Statics]:
+    """The static analysis of a spec (what ``dea-ic statics`` prints): no grid, no solver.
+
+    The same :func:`~dea_ic_cli.model.build.statics_from_spec` that the design keeps in
+    ``Design.statics``.
+    """
+    from .model.build import plant_from_spec, profile_from_spec, statics_from_spec
+
+    loaded = load_spec(spec_path)
+    with naming_spec(loaded):
+        plant, profile = plant_from_spec(loaded.spec.plant), profile_from_spec(loaded.spec.profile)
+        statics = statics_from_spec(loaded.spec, plant, profile, loaded.path.parent if loaded.path else None)
+    return loaded, statics
 
 
 def design_step(spec_path: Path, out: Path) -> tuple[LoadedSpec, Design, Experiment]:
@@ -164,11 +186,31 @@ class SimulateOutcome:
     statuses: dict[str, tuple[str, str, float, float]] = field(default_factory=dict)
 
 
-def simulate_step(exp: Experiment, out: Path, modes: list[str] | None = None, force: bool = False) -> SimulateOutcome:
+class _ReportingSink:
+    """A TraceSink that passes everything on and reports the simulated time reached."""
+
+    def __init__(self, sink, report):
+        self._sink, self._report = sink, report
+
+    def begin(self, mode: str, names: tuple[str, ...]) -> None:
+        self._sink.begin(mode, names)
+
+    def append(self, time_s, columns) -> None:
+        self._sink.append(time_s, columns)
+        if len(time_s):
+            self._report(float(time_s[-1]))
+
+    def end(self, status: str, message: str) -> None:
+        self._sink.end(status, message)
+
+
+def simulate_step(exp: Experiment, out: Path, modes: list[str] | None = None, force: bool = False,
+                  progress: RunProgress | None = None) -> SimulateOutcome:
     """Run the emulated experiment(s) of ``exp`` against its design; writes traces.h5.
 
     Designs first when no design.h5 exists.  Runs that diverged or left the design domain are
-    stored like the others; :func:`raise_if_aborted` turns them into an error.
+    stored like the others; :func:`raise_if_aborted` turns them into an error.  ``progress``
+    (optional) hears how far each run got.
     """
     from .design.synthesis import model_from_spec
     from .io.hdf5 import TracesWriter, read_design
@@ -206,7 +248,9 @@ def simulate_step(exp: Experiment, out: Path, modes: list[str] | None = None, fo
             with naming_spec(loaded):
                 setup = build_setup(plant, profile, shaping, design.K, spec.v_max_kV, spec.force, spec.simulation,
                                     spec.sensing, spec.rig, mode, design.y_domain_mm, base_dir=base_dir)
-                res = run(setup, writer.sink)  # streamed to the file chunk by chunk; metrics at the full rate
+                sink = writer.sink if progress is None else _ReportingSink(writer.sink, progress(
+                    mode, spec.simulation.duration_s))
+                res = run(setup, sink)  # streamed to the file chunk by chunk; metrics at the full rate
             writer.finish_run(trace_of(setup, res), res.metrics)
             outcome.metrics[mode] = res.metrics
             outcome.warnings += [f"{mode}: {w}" for w in run_warnings(res.metrics.saturation_share,
@@ -301,7 +345,9 @@ def reference_region_warnings(loaded: LoadedSpec, plant, profile, base_dir, y_do
            f"outside the achievable region of the actuator (between its 0 V and {s.v_max_kV:g} kV static curves)"
            for lo, hi, when in _applied_offending(region, t, f)]
     if "rig" in (modes or s.simulation.modes):
-        V_p = min(s.sensing.probe_amplitude_V * 1e-3, 0.5 * s.v_max_kV)
+        from .model.build import probe_headroom_kV
+
+        V_p = probe_headroom_kV(s)
         usable = profile_region_check(plant, profile, f_range, s.v_max_kV - V_p, scan, v_min_kV=V_p)
         strip = dataclasses.replace(usable, inside=usable.inside | ~region.inside)  # only what the probe costs
         out += [f"rig: the reference force {_span(lo, hi)} N (first at t = {when:.3g} s) needs an actuation "
@@ -367,10 +413,9 @@ class ReportOutcome:
     notes: list[str] = field(default_factory=list)
 
 
-def report_step(exp: Experiment, force: bool = False) -> ReportOutcome:
-    """Figures from the stored results only (never recomputes): design figures from design.h5,
-    run figures from traces.h5 (the deliverable, written by simulate)."""
-    from .io.figures import design_figures, simulation_figures
+def _stored_results(exp: Experiment, force: bool, need_traces: bool = True):
+    """(design file, traces file or None, notes) of an experiment, with the staleness rules of
+    :mod:`dea_ic_cli.identity` applied (StaleResultError unless ``force``)."""
     from .io.hdf5 import read_design, read_traces
 
     if not exp.design_path.exists():
@@ -384,14 +429,78 @@ def report_step(exp: Experiment, force: bool = False) -> ReportOutcome:
                                                   force)
         notes += chain + failed_note
     # every check before the first figure is written: a stale or damaged traces.h5 leaves the figures as they were
-    tf = read_traces(exp.traces_path) if exp.traces_path.exists() else None
-    if tf is not None:
-        notes += check_traces_for_design(exp.name, df, tf, force)
-    paths = list(design_figures(df.design, df.name, exp.figures_dir))
+    if not exp.traces_path.exists():
+        if need_traces:
+            raise UsageError(f"{exp.name}: there is no traces.h5: run 'dea-ic simulate' first")
+        return df, None, notes
+    tf = read_traces(exp.traces_path)
+    notes += check_traces_for_design(exp.name, df, tf, force)
+    return df, tf, notes
+
+
+def report_step(exp: Experiment, force: bool = False, fmt: str = "png", size: str = "screen",
+                on_set=None) -> ReportOutcome:
+    """Figures from the stored results only (never recomputes): design figures from design.h5,
+    run figures from traces.h5 (the deliverable, written by simulate).
+
+    Every check (staleness, damaged files) runs before the first figure is written.  ``fmt``
+    (png, pdf, svg) and ``size`` (screen, single, double: :class:`~dea_ic_cli.io.figures.FigureStyle`)
+    choose the files; ``on_set()`` is called after each of the two sets of figures.
+    """
+    from .io.figures import FigureStyle, design_figures, simulation_figures
+
+    style = FigureStyle(size=size, fmt=fmt)
+    df, tf, notes = _stored_results(exp, force, need_traces=False)
+    paths = list(design_figures(df.design, df.name, exp.figures_dir, style))
+    if on_set is not None:
+        on_set()
     if tf is None:
         raise UsageError(f"{exp.name}: design figures written to {exp.figures_dir}, but there is no traces.h5: "
                          f"run 'dea-ic simulate' first for the traces and the run figures")
-    paths += list(simulation_figures(tf.design, tf.runs, tf.metrics, tf.name, exp.figures_dir))
+    paths += list(simulation_figures(tf.design, tf.runs, tf.metrics, tf.name, exp.figures_dir, style))
+    if on_set is not None:
+        on_set()
     sim_key = simulation_key(tf.inputs, tf.design_sha256, list(tf.runs))
     record_step(exp.results_dir, "report", report_key(df.design_sha256, sim_key), paths)
     return ReportOutcome(exp, [Path(p) for p in paths], notes)
+
+
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
+
+
+def _force_text(resolved_json: str) -> str:
+    """The force input of a stored spec in a few words ('sine 0.1 Hz', 'AM square wave', ...)."""
+    import json
+
+    f = json.loads(resolved_json).get("force", {})
+    kind = f.get("kind", "")
+    if kind == "sine":
+        return f"sine {f.get('frequency_hz', 0):g} Hz"
+    return {"am_square": "AM square wave", "steps": "steps", "ramp": "ramp", "csv": "force from CSV"}.get(kind, kind)
+
+
+def compose_step(exps: list[Experiment], path: Path, fmt: str = "png", size: str = "double",
+                 force: bool = False) -> tuple[Path, list[str]]:
+    """One figure of the runs of several experiments (rows), like the paper's Fig. 8 (a)-(d).
+
+    The format follows the suffix of ``path`` when it is .png, .pdf or .svg, else ``fmt`` (whose
+    suffix is then appended).  Returns (path written, notes).
+    """
+    from .io.figures import FigureStyle, composite_figure
+
+    path = Path(path)
+    if path.suffix.lower() in FIGURE_SUFFIXES:
+        fmt = path.suffix.lower().lstrip(".")
+    else:
+        path = path.with_name(path.name + "." + fmt)
+    if not exps:
+        raise UsageError("--compose: name the experiments to compose")
+    if len({e.name for e in exps}) != len(exps):
+        raise UsageError("--compose: an experiment is named twice")
+    notes: list[str] = []
+    items = []
+    for exp in exps:
+        _, tf, n = _stored_results(exp, force)
+        notes += n
+        items.append((f"{tf.name}: {_force_text(tf.spec.resolved)}", tf.design, tf.runs, tf.metrics))
+    return composite_figure(items, path, FigureStyle(size=size, fmt=fmt)), notes

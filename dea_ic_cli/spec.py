@@ -224,7 +224,7 @@ run time and stored data grow in proportion."""
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ReferencePlantSpec:
-    """Physical parameters of the reference actuator (reference-plant.md)."""
+    """Physical parameters of the reference actuator (docs/reference-plant.md)."""
 
     r_in_mm: float = _f(6.25, lo=0, lo_open=True, hi=100, doc="inner radius of the annular membrane (actuators of "
                                                               "this kind are mm to cm wide)")

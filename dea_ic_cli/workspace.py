@@ -363,7 +363,8 @@ def current(out: Path) -> Experiment:
 
 
 def resolve_target(target: str | None, out: Path) -> Experiment:
-    """A spec path, a results folder, or (None) the current experiment."""
+    """A spec path, a results folder, an experiment name under ``out``, or (None) the current
+    experiment."""
     if target is None:
         return current(out)
     p = Path(target)
@@ -373,7 +374,10 @@ def resolve_target(target: str | None, out: Path) -> Experiment:
     if p.suffix in (".yaml", ".yml") or p.is_file():
         loaded = load_spec(p)
         return experiment_for_spec(loaded, out)
-    raise UsageError(f"{target}: neither a spec file nor a results folder")
+    named = Path(out) / target
+    if p.name == target and named.is_dir():
+        return Experiment(_spec_of_results(named), named)
+    raise UsageError(f"{target}: neither a spec file, a results folder nor an experiment under {out}/")
 
 
 def _spec_of_results(results_dir: Path) -> Path | None:

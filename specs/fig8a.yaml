@@ -1,5 +1,5 @@
 # Paper Fig. 8(a): linear profile k* = 0.013 N/mm, y0* = 2.9 mm, 0.1 Hz sine force.
-# Forces 0.005-0.025 N lie inside this plant's achievable window 0.0033-0.0279 N (reference-plant.md).
+# Forces 0.005-0.025 N lie inside this plant's achievable window 0.0032-0.0280 N (docs/reference-plant.md; dea-ic statics specs/fig8a.yaml).
 description: "Fig. 8(a): linear k* = 0.013 N/mm, 0.1 Hz sine"
 profile: {kind: linear, k_star_N_per_mm: 0.013, y0_star_mm: 2.9}
 shaping: {omega_k_rad_per_s: 15, M_s: 2}

@@ -45,6 +45,18 @@ def test_batch_runs_all_skips_up_to_date_and_names_failures(tmp_path):
     good = tmp_path / "results" / "good"
     assert (good / "traces.h5").exists() and not (good / "simulation.h5").exists()
     assert "| good |" in (tmp_path / "results" / "summary.md").read_text()
+    page = (tmp_path / "results" / "index.html").read_text()
+    assert 'href="good/traces.h5"' in page and 'src="good/figures/run_good.png"' in page
+    assert page.count('<tr class="fail">') == 2
+
+    # --json: one object with every row, the summary files and the failures
+    import json
+
+    doc = json.loads(run_cli(["batch", "specs", "--jobs", "1", "--json"], tmp_path).out)
+    assert [r["spec"] for r in doc["rows"]] == ["broken", "good", "infeasible"]
+    assert doc["failed"] == ["broken", "infeasible"] and doc["error"]["kind"] == "batch_failed"
+    assert doc["summary"] == {"markdown": "results/summary.md", "csv": "results/summary.csv",
+                              "html": "results/index.html"}
 
     # second run: the good spec is up to date and is not recomputed, its metrics still reported
     before = (good / "traces.h5").read_bytes()

@@ -35,7 +35,8 @@ def test_bad_spec_is_one_line_exit_2_and_writes_nothing(tmp_path):
     res = run_cli(["design", str(spec)], tmp_path)
     assert res.code == 2
     lines = [ln for ln in res.err.splitlines() if ln.strip()]
-    assert lines == [f"error: {spec}: profile.kind: 'linaer' is not one of linear, softening, stiffening, msd"]
+    # paths are shown relative to the working directory, as the user would type them
+    assert lines == [f"error: {spec.name}: profile.kind: 'linaer' is not one of linear, softening, stiffening, msd"]
     assert "Traceback" not in res.out + res.err
     assert not (tmp_path / "results" / "bad").exists()
 
@@ -47,7 +48,7 @@ def test_bad_spec_through_the_console_script(tmp_path):
     res = subprocess.run([sys.executable, "-m", "dea_ic_cli.cli", "validate", str(spec)], cwd=tmp_path,
                          capture_output=True, text=True, check=False)
     assert res.returncode == 2
-    assert res.stderr.strip().splitlines() == [f"error: {spec}: design.grid_points: 'many' is not a number "
+    assert res.stderr.strip().splitlines() == [f"error: {spec.name}: design.grid_points: 'many' is not a number "
                                                "(an integer is required)"]
 
 
@@ -109,7 +110,8 @@ def test_three_command_flow_and_stale_chain(tmp_path):
     assert res.code == 0, res.err
     out = tmp_path / "results" / "flow"
     pngs = sorted(p.name for p in (out / "figures").glob("*.png"))
-    assert pngs == ["capacitance.png", "run_flow.png", "sensing_flow.png", "statics.png", "verification.png"]
+    assert pngs == ["capacitance.png", "frequency.png", "run_flow.png", "sensing_flow.png", "statics.png",
+                    "verification.png"]
     assert sorted(p.name for p in out.iterdir()) == ["design.h5", "figures", "manifest.json", "traces.h5"]
     with h5py.File(out / "traces.h5") as h5:
         assert list(h5["runs"]) == ["ideal", "rig"]
@@ -243,8 +245,8 @@ def test_csv_errors_name_the_spec_file(tmp_path):
     for cmd in (["validate", str(spec)], ["design", str(spec)], ["simulate", str(spec)]):
         res = run_cli(cmd, tmp_path)
         assert res.code == 2
-        assert res.err.strip().splitlines() == [f"error: {spec}: force.path: 'rec.csv' line 3: time 0 s is not later than "
-                                            f"the previous 0 s; allowed: strictly increasing times"]
+        assert res.err.strip().splitlines() == [f"error: {spec.name}: force.path: 'rec.csv' line 3: time 0 s is not "
+                                                f"later than the previous 0 s; allowed: strictly increasing times"]
 
 
 def test_a_run_too_large_for_the_memory_is_refused_before_it_starts(tmp_path, monkeypatch):
@@ -293,7 +295,7 @@ def test_validate_refuses_what_design_would_refuse_naming_the_spec(tmp_path, tex
     for cmd in ("validate", "design"):
         res = run_cli([cmd, str(spec)], tmp_path)
         assert res.code == 2
-        assert res.err.strip().splitlines()[-1].startswith(f"error: {spec}: {message}")
+        assert res.err.strip().splitlines()[-1].startswith(f"error: {spec.name}: {message}")
 
 
 def test_a_tampered_gain_fails_verify(tmp_path):

@@ -11,30 +11,36 @@ solver's infeasibility certificate checked in NumPy; ``advice`` says what binds)
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
 from enum import StrEnum
-from pathlib import Path
 
 import numpy as np
 
 from ..declare import declared
 from ..model.augmented import AugmentedPlant
-from ..model.build import (
+from ..model.build import (  # noqa: F401  (nominal_force_range re-exported)
     check_plant_on_domain,
     check_profile_on_domain,
+    force_range,
+    nominal_force_range,
     plant_from_spec,
+    probe_headroom_kV,
     profile_from_spec,
     shaping_from_spec,
+    static_scan_mm,
+    statics_from_spec,
     weight_matrix,
 )
 from ..model.plant import Plant
 from ..model.profiles import Profile
 from ..model.shaping import ShapingFilter
 from ..model.statics import Statics, static_analysis
-from ..spec import ForceSpec, LoadedSpec, read_force_csv
+from ..spec import LoadedSpec
 from .conditions import Normalisation, norm_KW, normalisation_for
+from .frequency import FrequencyResponse, frozen_frequency_response
 from .lmi import INFEASIBLE, SOLVED, Attempt, solve_lmi
 from .refine import Refinement, refine_bmi
 from .verify import Certificate, Check, Verification, VerificationSetup, verify_design
@@ -123,6 +129,13 @@ class Design:
     refinement: Refinement | None = field(default=None, metadata=declared(
         "-", "record of the BMI refinement when design.refine is on (also when it changed nothing)",
         "(19), (20)"))
+    profile: Profile | None = field(default=None, metadata=declared(
+        "-", "the desired behaviour designed for, every parameter (m*, b* resolved from tau, delta)", "(8)-(10)"))
+    shaping: ShapingFilter | None = field(default=None, metadata=declared(
+        "-", "the error shaping filter designed with", "(12), Table I"))
+    frequency: FrequencyResponse | None = field(default=None, metadata=declared(
+        "-", "frozen closed-loop frequency responses of the gain (K, or the candidate): |T_fz|, achieved and "
+        "desired stiffness at a few y (absent without a gain)", "(15), (18)"))
 
     @property
     def designed(self) -> bool:
@@ -150,22 +163,6 @@ class Design:
     def K_element_units(self) -> tuple[str, ...]:
         """Unit of each entry of K: kV^2 per unit of the x_m entry ('kV^2/(mm s)', 'kV^2/mm', ...)."""
         return tuple(f"kV^2/({u})" if " " in u or "/" in u else f"kV^2/{u}" for u in self.state_units)
-
-
-def nominal_force_range(force: ForceSpec, base_dir=None) -> tuple[float, float] | None:
-    """Force range implied by the force input; for csv the range of the file's forces (its path
-    relative to ``base_dir``), None if there is no file to read."""
-    if force.kind == "sine":
-        return force.mean_N - force.amplitude_N, force.mean_N + force.amplitude_N
-    if force.kind == "am_square":
-        return min(force.low_N, force.high_N), max(force.low_N, force.high_N)
-    if force.kind in ("steps", "ramp"):
-        fs = [p[1] for p in force.points]
-        return float(min(fs)), float(max(fs))
-    if force.kind == "csv" and force.path and (base_dir is not None or Path(force.path).is_absolute()):
-        _, f = read_force_csv(force.path, base_dir)
-        return float(f.min()), float(f.max())
-    return None
 
 
 def grids(spec) -> tuple[np.ndarray, np.ndarray]:
@@ -249,7 +246,18 @@ def _diagnose(aug, norm: Normalisation, lam, W, margin) -> tuple[float | None, l
 
 
 def design_from_spec(loaded: LoadedSpec) -> Design:
-    """Run the whole synthesis of Sec. III-D/E for ``loaded`` and verify the answer."""
+    """Run the whole synthesis of Sec. III-D/E for ``loaded`` and verify the answer.
+
+    The result also keeps the profile and shaping filter it was made for and the frozen
+    closed-loop frequency responses of its gain (:mod:`.frequency`).
+    """
+    d = _synthesise(loaded)
+    plant, profile, shaping = model_from_spec(loaded)
+    freq = None if d.gain is None else frozen_frequency_response(plant, profile, shaping, d.gain, d.y_domain_mm)
+    return dataclasses.replace(d, profile=profile, shaping=shaping, frequency=freq)
+
+
+def _synthesise(loaded: LoadedSpec) -> Design:
     t0 = time.perf_counter()
     spec = loaded.spec
     plant, profile, shaping = model_from_spec(loaded)
@@ -260,14 +268,10 @@ def design_from_spec(loaded: LoadedSpec) -> Design:
 
     warnings: list[str] = []
     # the physical model holds for any y > 0; an identified polynomial only where it was fitted
-    if plant.kind == "identified":
-        scan = (spec.design.y_min_mm, spec.design.y_max_mm)
-    else:
-        scan = (min(0.05, spec.design.y_min_mm), max(6.0, spec.design.y_max_mm))
-    f_lo, f_hi = spec.design.f_min_N, spec.design.f_max_N
+    scan = static_scan_mm(spec)
     base_dir = loaded.path.parent if loaded.path else None
-    f_range = (f_lo, f_hi) if f_lo is not None and f_hi is not None else nominal_force_range(spec.force, base_dir)
-    statics = static_analysis(plant, profile, v_max, scan, f_range)
+    f_range = force_range(spec, base_dir)
+    statics = statics_from_spec(spec, plant, profile, base_dir)
     region, reach = statics.region, statics.reachable_mm
     if region is not None and not region.ok:
         spans = ", ".join(f"{a:.4g}-{b:.4g} N" for a, b in region.offending_ranges())
@@ -410,7 +414,8 @@ def _worst_plant_statics(setup: VerificationSetup, ver: Verification, profile: P
 
     j = ver.worst_sample
     label = f"plant sample {j} ({smp.describe(j)})"
-    st = static_analysis(plant_at(setup.plant, smp.box, smp.values[j]), profile, v_max, scan, f_range)
+    st = static_analysis(plant_at(setup.plant, smp.box, smp.values[j]), profile, v_max, scan, f_range,
+                         probe_kV=probe_headroom_kV(setup.spec))
     warnings: tuple[str, ...] = ()
     if st.region is not None and not st.region.ok:
         spans = ", ".join(f"{a:.4g}-{b:.4g} N" for a, b in st.region.offending_ranges())

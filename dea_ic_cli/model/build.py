@@ -3,14 +3,21 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 
 from ..errors import SpecError
-from ..spec import PlantSpec, ProfileSpec, ShapingSpec, Spec, weight_array
+from ..spec import ForceSpec, PlantSpec, ProfileSpec, ShapingSpec, Spec, read_force_csv, weight_array
 from .plant import IdentifiedPlant, Plant, ReferencePlant
 from .profiles import Profile, msd_from_tau_delta
 from .shaping import ShapingFilter
+from .statics import Statics, static_analysis
+
+REFERENCE_SCAN_MM = (0.05, 6.0)
+"""Displacements the static analysis of the physical plant scans (widened to the design domain):
+from nearly flat to beyond the stroke of the bias spring.  An identified polynomial plant is
+scanned on its design domain only, where it was fitted."""
 
 
 def plant_from_spec(ps: PlantSpec) -> Plant:
@@ -52,6 +59,52 @@ def weight_matrix(spec: Spec, n_m: int) -> np.ndarray:
     is parsed.
     """
     return weight_array(spec.design.W, n_m)
+
+
+def probe_headroom_kV(spec: Spec) -> float:
+    """Amplitude V_p of the self-sensing probe in kV, at most half of v_max (the spec allows no
+    more): the rig's actuation voltage stays in [V_p, v_max - V_p]."""
+    return min(spec.sensing.probe_amplitude_V * 1e-3, 0.5 * spec.v_max_kV)
+
+
+def static_scan_mm(spec: Spec) -> tuple[float, float]:
+    """The y range of the static analysis (REFERENCE_SCAN_MM or the identified plant's domain)."""
+    d = spec.design
+    if spec.plant.kind == "identified":
+        return d.y_min_mm, d.y_max_mm
+    return min(REFERENCE_SCAN_MM[0], d.y_min_mm), max(REFERENCE_SCAN_MM[1], d.y_max_mm)
+
+
+def nominal_force_range(force: ForceSpec, base_dir=None) -> tuple[float, float] | None:
+    """Force range implied by the force input; for csv the range of the file's forces (its path
+    relative to ``base_dir``), None if there is no file to read."""
+    if force.kind == "sine":
+        return force.mean_N - force.amplitude_N, force.mean_N + force.amplitude_N
+    if force.kind == "am_square":
+        return min(force.low_N, force.high_N), max(force.low_N, force.high_N)
+    if force.kind in ("steps", "ramp"):
+        fs = [p[1] for p in force.points]
+        return float(min(fs)), float(max(fs))
+    if force.kind == "csv" and force.path and (base_dir is not None or Path(force.path).is_absolute()):
+        _, f = read_force_csv(force.path, base_dir)
+        return float(f.min()), float(f.max())
+    return None
+
+
+def force_range(spec: Spec, base_dir=None) -> tuple[float, float] | None:
+    """The force range of the experiment: ``design.f_min_N``/``f_max_N`` when given, else the
+    range of the force input (:func:`nominal_force_range`)."""
+    d = spec.design
+    if d.f_min_N is not None and d.f_max_N is not None:
+        return d.f_min_N, d.f_max_N
+    return nominal_force_range(spec.force, base_dir)
+
+
+def statics_from_spec(spec: Spec, plant: Plant, profile: Profile, base_dir=None) -> Statics:
+    """The static analysis of a spec's plant and profile (Fig. 2(d), 3): what the design keeps
+    in ``Design.statics`` and what ``dea-ic statics`` prints."""
+    return static_analysis(plant, profile, spec.v_max_kV, static_scan_mm(spec), force_range(spec, base_dir),
+                           probe_kV=probe_headroom_kV(spec))
 
 
 def check_plant_on_domain(plant: Plant, y_mm: np.ndarray) -> None:

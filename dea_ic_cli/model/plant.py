@@ -135,7 +135,7 @@ class Plant:
 
 @dataclass(frozen=True)
 class ReferencePlant(Plant):
-    """Physics-based default actuator of ``reference-plant.md``: Yeoh cone membrane, Maxwell
+    """Physics-based default actuator of ``docs/reference-plant.md``: Yeoh cone membrane, Maxwell
     viscoelastic branch, linear + bistable bias spring.
 
     Notes

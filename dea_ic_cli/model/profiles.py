@@ -16,9 +16,11 @@ static limit of (10) is (2).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+
+from ..declare import declared
 
 
 @dataclass(frozen=True)
@@ -38,12 +40,17 @@ class Profile:
         Mass-spring-damper only, Eq. (10).
     """
 
-    kind: str
-    k_star_N_per_mm: float
-    y0_star_mm: float
-    alpha_per_mm: float = 0.0
-    m_star_N_s2_per_mm: float = 0.0
-    b_star_N_s_per_mm: float = 0.0
+    kind: str = field(metadata=declared("-", "desired behaviour: linear (2), softening or stiffening (9), msd (10)",
+                                        "(8)"))
+    k_star_N_per_mm: float = field(metadata=declared("N/mm", "desired stiffness k* (at y0* for the nonlinear kinds)",
+                                                     "(2), (9), (10)"))
+    y0_star_mm: float = field(metadata=declared("mm", "desired displacement at zero force", "(2)"))
+    alpha_per_mm: float = field(default=0.0, metadata=declared(
+        "1/mm", "softening/stiffening rate: k*(y) = k* exp(-+alpha (y0* - y)) (0 for linear and msd)", "(9)"))
+    m_star_N_s2_per_mm: float = field(default=0.0, metadata=declared(
+        "N s^2/mm", "desired mass m* of the mass-spring-damper (0 for static profiles)", "(10)"))
+    b_star_N_s_per_mm: float = field(default=0.0, metadata=declared(
+        "N s/mm", "desired damping b* of the mass-spring-damper (0 for static profiles)", "(10)"))
 
     @property
     def n_i(self) -> int:

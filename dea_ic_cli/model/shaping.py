@@ -8,10 +8,11 @@ steady-state interaction error.  z has the unit of a force (N) because C_s and D
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..declare import declared
 from .profiles import Profile
 
 
@@ -27,8 +28,11 @@ class ShapingFilter:
         High-frequency bound on the normalised interaction error (D_s = k*/M_s).
     """
 
-    omega_k_rad_per_s: float
-    M_s: float
+    omega_k_rad_per_s: float = field(metadata=declared(
+        "rad/s", "integral corner frequency omega_k of the error weight (C_s = k* omega_k)", "(12), Table I"))
+    M_s: float = field(metadata=declared(
+        "-", "high-frequency bound on the normalised interaction error (D_s = k*/M_s; unused for msd)",
+        "(12), Table I"))
 
     n_s = 1
 

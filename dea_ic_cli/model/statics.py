@@ -136,6 +136,67 @@ def profile_region_check(plant: Plant, profile: Profile, f_range_N: tuple[float,
     return RegionCheck(f, ys, inside, np.sqrt(np.clip(u, 0, None)))
 
 
+def force_windows(plant: Plant, profile: Profile, v_lo_kV: float, v_hi_kV: float,
+                  y_range_mm: tuple[float, float]) -> np.ndarray:
+    """The forces the actuator can hold on the desired profile: intervals of f whose desired
+    displacement y*(f) (2), (9) lies between the static curves at ``v_lo_kV`` and ``v_hi_kV``
+    (the achievable region of Fig. 3).
+
+    Parameters
+    ----------
+    plant, profile : the model
+    v_lo_kV, v_hi_kV : float
+        The voltages of the lower and upper static curve.
+    y_range_mm : (y_lo, y_hi)
+        Displacements scanned.
+
+    Returns
+    -------
+    array (k, 2): (f_lo, f_hi) in N per window, increasing in f; (0, 2) when there is none.  The
+    set can have holes (a soft spring crosses the 0 V curve's hump).
+
+    Notes
+    -----
+    Scanned along the profile rather than in f: the desired point at y is (y, k*(y) (y0* - y)),
+    on the branch of the curve through y0* where the desired force falls with y (the branch
+    :func:`desired_displacement` picks), and it is inside where
+    f_eq(y, v_lo) <= k*(y) (y0* - y) <= f_eq(y, v_hi).  Each edge is then solved for (brentq).
+    """
+    y = np.linspace(*y_range_mm, SCAN_POINTS)
+    g = profile.static_force(y)
+    falling = np.diff(g) < 0
+    k0 = int(np.clip(np.searchsorted(y, profile.y0_star_mm), 1, y.size - 1)) - 1
+    lo_i, hi_i = k0, k0 + 1
+    while lo_i > 0 and falling[lo_i - 1]:
+        lo_i -= 1
+    while hi_i < y.size - 1 and falling[hi_i]:
+        hi_i += 1
+    yb, gb = y[lo_i:hi_i + 1], g[lo_i:hi_i + 1]
+    below = plant.f_eq(yb, v_lo_kV) - gb   # <= 0 inside
+    above = gb - plant.f_eq(yb, v_hi_kV)   # <= 0 inside
+    ok = (below <= 0) & (above <= 0)
+
+    def force_at(y_mm: float) -> float:
+        return float(profile.static_force(np.array([y_mm]))[0])
+
+    def edge(i: int) -> float:
+        """y where the inside test changes between scan points i and i + 1."""
+        for h in (below, above):
+            if (h[i] <= 0) != (h[i + 1] <= 0):
+                fn = (lambda s: float(plant.f_eq(np.array([s]), v_lo_kV)[0]) - force_at(s)) if h is below else \
+                    (lambda s: force_at(s) - float(plant.f_eq(np.array([s]), v_hi_kV)[0]))
+                return float(brentq(fn, yb[i], yb[i + 1], xtol=1e-12))
+        return float(yb[i])
+
+    out = []
+    for a, b in _intervals(np.arange(yb.size, dtype=float), ok):
+        ia, ib = int(a), int(b)
+        y_a = yb[ia] if ia == 0 else edge(ia - 1)
+        y_b = yb[ib] if ib == yb.size - 1 else edge(ib)
+        out.append((force_at(y_b), force_at(y_a)))  # the force falls with y
+    return np.array(sorted(out), dtype=float).reshape(-1, 2)
+
+
 @dataclass(frozen=True)
 class Statics:
     """The static analysis the design rests on and the report draws (Fig. 2(d), 3, 5).
@@ -191,11 +252,25 @@ class Statics:
         "without a force range)", shape="(2,)"))
     region: RegionCheck | None = field(default=None, metadata=declared(
         "-", "achievable-region check of the profile over the force range (absent without a force range)"))
+    usable_v_kV: np.ndarray | None = field(default=None, metadata=declared(
+        "kV", "actuation voltages the self-sensed rig can hold, (V_p, v_max - V_p): the probe of amplitude V_p "
+        "rides on the actuation voltage inside [0, v_max]", shape="(2,)"))
+    f_eq_usable_N: np.ndarray | None = field(default=None, metadata=declared(
+        "N", "static curves at the usable voltages, axis 0 = (V_p, v_max - V_p), axis 1 = y_mm", "(1), (3)-(4)",
+        shape="(2, n_y)"))
+    force_windows_N: np.ndarray | None = field(default=None, metadata=declared(
+        "N", "force windows of the profile: intervals (f_lo, f_hi) whose desired displacement lies between the "
+        "0 V and v_max static curves, axis 0 = window", "(2), (9)", shape="(n_w, 2)"))
+    usable_force_windows_N: np.ndarray | None = field(default=None, metadata=declared(
+        "N", "the same between the usable voltages (V_p, v_max - V_p): what the rig can hold, axis 0 = window",
+        "(2), (9)", shape="(n_u, 2)"))
 
 
 def static_analysis(plant: Plant, profile: Profile, v_max_kV: float, scan_mm: tuple[float, float],
-                    f_range_N: tuple[float, float] | None = None, n_points: int = PLOT_POINTS) -> Statics:
-    """Static curves, equilibria, unstable bands, reachable interval and region check, once.
+                    f_range_N: tuple[float, float] | None = None, n_points: int = PLOT_POINTS,
+                    probe_kV: float = 0.0) -> Statics:
+    """Static curves, equilibria, unstable bands, reachable interval, force windows and region
+    check, once.
 
     Parameters
     ----------
@@ -208,6 +283,9 @@ def static_analysis(plant: Plant, profile: Profile, v_max_kV: float, scan_mm: tu
         Force range of the experiment; without it there is no region check and no reachable interval.
     n_points : int
         Samples of the stored curves.
+    probe_kV : float
+        Amplitude V_p of the self-sensing probe: the usable actuation voltages are
+        (V_p, v_max - V_p).
 
     Returns
     -------
@@ -227,6 +305,8 @@ def static_analysis(plant: Plant, profile: Profile, v_max_kV: float, scan_mm: tu
         r = reachable_interval(plant, (min(f_range_N), max(f_range_N)), v_max_kV, scan_mm)
         reach = None if r is None else np.array(r, dtype=float)
 
+    usable = (float(probe_kV), float(v_max_kV - probe_kV))
+
     def bands(v: float) -> np.ndarray:
         return np.array(unstable_band(plant, v, scan_mm), dtype=float).reshape(-1, 2)
 
@@ -242,5 +322,8 @@ def static_analysis(plant: Plant, profile: Profile, v_max_kV: float, scan_mm: tu
         unstable_band_0V_mm=bands(0.0), unstable_band_vmax_mm=bands(v_max_kV),
         profile_kind=profile.kind, k_star_N_per_mm=float(profile.k_star_N_per_mm),
         y0_star_mm=float(profile.y0_star_mm), profile_f_N=profile.static_force(y),
-        reachable_mm=reach, region=region,
+        reachable_mm=reach, region=region, usable_v_kV=np.array(usable),
+        f_eq_usable_N=np.array([plant.f_eq(y, v) for v in usable]),
+        force_windows_N=force_windows(plant, profile, 0.0, v_max_kV, scan_mm),
+        usable_force_windows_N=force_windows(plant, profile, usable[0], usable[1], scan_mm),
     )

@@ -235,7 +235,8 @@ def trace_of(setup: RunSetup, result: RunResult, time_s: np.ndarray | None = Non
     sink has stored elsewhere)."""
     return Trace(mode=setup.mode, time_s=np.zeros(0) if time_s is None else time_s,
                  signals={} if signals is None else signals, status=result.status, message=result.message,
-                 rates_hz=dict(setup.rates_hz), decimate=setup.decimate, scheme=setup.scheme, wall_s=result.wall_s)
+                 rates_hz=dict(setup.rates_hz), decimate=setup.decimate, scheme=setup.scheme, wall_s=result.wall_s,
+                 seed=int(setup.noise.seed))
 
 
 def run_in_memory(setup: RunSetup, chunk_samples: int = CHUNK_SAMPLES) -> tuple[Trace, RunResult]:

@@ -72,6 +72,9 @@ class Trace:
     scheme: str = field(default="", metadata=declared("-", "one-line statement of the discretisation used"))
     wall_s: float = field(default=0.0, metadata=declared(
         "s", "wall-clock seconds of the run (kernel only)", volatile=True))
+    seed: int = field(default=0, metadata=declared(
+        "-", "simulation.seed of the run: the seed its noise streams (voltage, current, load cell) are spawned "
+        "from"))
 
     @property
     def units(self) -> dict[str, str]:

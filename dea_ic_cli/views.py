@@ -1,0 +1,309 @@
+"""What each command reports, as plain data (the ``--json`` document) and as text lines.
+
+Functions here read the core result objects (Design, Verification, Statics, Metrics, batch rows)
+and return dicts of JSON types or lists of lines; they print nothing and know nothing of the
+command line (:mod:`dea_ic_cli.output` prints, :mod:`dea_ic_cli.cli` decides what).  Paths are
+shown as :func:`~dea_ic_cli.output.show_path` shows them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import textwrap
+from typing import Any
+
+import numpy as np
+
+from .output import show_path
+
+WRAP_CHARS = 100
+"""Width at which long lists (settling times) are wrapped, with their indent."""
+
+
+def _f(x) -> float | None:
+    """A float for JSON (None for a missing value; the output layer turns nan/inf into null)."""
+    return None if x is None else float(x)
+
+
+def _span(lo: float, hi: float, digits: int = 4) -> str:
+    return f"{lo:.{digits}g} to {hi:.{digits}g}"
+
+
+# ---------------------------------------------------------------------------------------------
+# design, verify
+# ---------------------------------------------------------------------------------------------
+DESIGN_STATUS_TEXT = {"designed": "DESIGNED and verified", "infeasible": "INFEASIBLE",
+                      "numerically_unsolved": "NUMERICALLY UNSOLVED", "verification_failed": "VERIFICATION FAILED"}
+
+
+def checks_data(checks) -> list[dict[str, Any]]:
+    return [dataclasses.asdict(c) for c in checks]
+
+
+def uncertainty_data(v) -> dict[str, Any]:
+    """Worst case per uncertain metric: value, where (y and sample), and the driving parameters."""
+    from .design.verify import UNCERTAIN_METRICS
+
+    out: dict[str, Any] = {"note": "verified on samples of the parameter box, not proven for the box",
+                           "parameters": list(v.uncertain_parameter_names), "samples": v.uncertain_samples.tolist(),
+                           "sample_kinds": list(v.uncertain_sample_kinds), "worst_sample": v.worst_sample,
+                           "metrics": {}}
+    for i, name in enumerate(UNCERTAIN_METRICS):
+        col = v.uncertain_worst_by_sample[:, i]
+        j = int(np.argmax(col))
+        out["metrics"][name] = dict(worst=float(col[j]), sample=j, y_mm=float(v.uncertain_worst_y_by_sample[j, i]),
+                                    rank_correlation=dict(zip(v.uncertain_parameter_names,
+                                                              (float(c) for c in v.uncertain_drivers[i]))))
+    out["calibration_bias_mm_max"] = float(np.max(v.uncertain_calibration_bias_mm))
+    return out
+
+
+def uncertainty_lines(v) -> list[str]:
+    """Human-readable worst cases of the uncertainty checks."""
+    from .design.verify import UNCERTAIN_METRICS
+
+    names = v.uncertain_parameter_names
+    lines = [f"uncertainty: {v.uncertain_samples.shape[0]} plant samples of {', '.join(names)} "
+             f"(verified on these samples, not proven for the box)"]
+    for i, name in enumerate(UNCERTAIN_METRICS):
+        col = v.uncertain_worst_by_sample[:, i]
+        j = int(np.argmax(col))
+        pars = ", ".join(f"{n} = {x:.4g}" for n, x in zip(names, v.uncertain_samples[j]))
+        drivers = sorted(zip(names, v.uncertain_drivers[i]), key=lambda t: -abs(t[1]) if np.isfinite(t[1]) else 0)
+        drv = ", ".join(f"{n} ({c:+.2f})" for n, c in drivers if np.isfinite(c))
+        lines.append(f"  worst {name}: {col[j]:.4g} at y = {v.uncertain_worst_y_by_sample[j, i]:.3f} mm, sample {j} "
+                     f"({pars}); rank correlation: {drv or 'n/a'}")
+    lines.append(f"  calibration bias (nominal Ce(y) on a sampled plant): up to "
+                 f"{np.max(v.uncertain_calibration_bias_mm) * 1e3:.0f} um")
+    return lines
+
+
+def verification_lines(v) -> list[str]:
+    lines = [f"  {c.describe()}" for c in v.checks]
+    if v.uncertain_samples is not None:
+        lines += uncertainty_lines(v)
+    return lines
+
+
+def design_data(d, exp) -> dict[str, Any]:
+    v = d.verification
+    return {
+        "spec": exp.name, "status": str(d.status), "K": None if d.K is None else [float(k) for k in d.K],
+        "K_candidate": None if d.K_candidate is None else [float(k) for k in d.K_candidate],
+        "K_units": list(d.K_element_units), "state_names": list(d.state_names), "state_units": list(d.state_units),
+        "gamma": _f(d.gamma), "norm_KW": _f(d.norm_KW), "lambda": float(d.lam),
+        "y_domain_mm": list(d.y_domain_mm),
+        "worst_lmi_margin": None if v is None else v.worst_lmi_margin,
+        "hinf_max": None if v is None else float(v.hinf_dense.max()),
+        "spectral_abscissa_max": None if v is None else float(v.spectral_abscissa_dense.max()),
+        "checks": [] if v is None else checks_data(v.checks),
+        "uncertainty": None if v is None or v.uncertain_samples is None else uncertainty_data(v),
+        "worst_plant": d.worst_plant_label or None,
+        "advice": d.advice, "timings_s": d.timings_s,
+        "solver_attempts": [dict(solver=a.solver, settings=a.settings, status=a.status, seconds=a.solve_s)
+                            for a in d.attempts],
+        "design_file": show_path(exp.design_path if d.designed else exp.failed_design_path),
+    }
+
+
+def design_lines(d, exp) -> list[str]:
+    written = exp.design_path if d.designed else exp.failed_design_path
+    lines = [f"experiment: {exp.name} (now current)  ->  {show_path(written)}"]
+    gain = d.gain
+    if gain is not None:
+        terms = ", ".join(f"{k:.4g} {u}" for k, u in zip(gain, d.K_element_units))
+        label = "K" if d.K is not None else "candidate gain (FAILED verification, not a result)"
+        lines.append(f"{label} = [{terms}]  on x_m = [{', '.join(d.state_names)}]")
+        lines.append(f"gamma = {d.gamma:.4g} (bound), ||K~ W|| = {d.norm_KW:.4g}, lambda = {d.lam:g}")
+    if d.verification is not None:
+        lines += verification_lines(d.verification)
+    t = d.timings_s
+    lines.append(f"build {t['build']:.2f} s, solve {t['solve']:.2f} s, verify {t['verify']:.2f} s")
+    lines.append(f"status: {DESIGN_STATUS_TEXT.get(str(d.status), str(d.status))}")
+    if d.advice:
+        lines.append(f"advice: {d.advice}")
+    if not d.designed:
+        kept = (f"{show_path(exp.design_path)} (the previous good design) is unchanged and stays in use"
+                if exp.design_path.exists() else f"there is no good design {show_path(exp.design_path)} to fall back on")
+        lines.append(f"the failed attempt is kept in {show_path(exp.failed_design_path)}; {kept}")
+    return lines
+
+
+# ---------------------------------------------------------------------------------------------
+# simulate
+# ---------------------------------------------------------------------------------------------
+def settling_stats(settling_times_s) -> dict[str, Any]:
+    """Count, median and worst of the settled steps, and how many never settled (nan or inf)."""
+    st = np.asarray([float(x) for x in settling_times_s], dtype=float)
+    done = st[np.isfinite(st)]
+    return {"steps": int(st.size), "never_settled": int(st.size - done.size),
+            "median_s": float(np.median(done)) if done.size else None,
+            "worst_s": float(done.max()) if done.size else None}
+
+
+def settling_line(settling_times_s) -> str | None:
+    """One line however many steps: 'settling: 60 steps, median 0.120 s, worst 0.340 s, 2 never settled'."""
+    s = settling_stats(settling_times_s)
+    if not s["steps"]:
+        return None
+    parts = [f"{s['steps']} step{'s' if s['steps'] != 1 else ''}"]
+    if s["median_s"] is not None:
+        parts += [f"median {s['median_s']:.3f} s", f"worst {s['worst_s']:.3f} s"]
+    if s["never_settled"]:
+        parts.append(f"{s['never_settled']} never settled")
+    return "settling: " + ", ".join(parts)
+
+
+def settling_details(settling_times_s, indent: str) -> list[str]:
+    """Every settling time, wrapped (for --verbose); 'never' for a step that never settled."""
+    items = [f"{x:.3f}" if math.isfinite(float(x)) else "never" for x in settling_times_s]
+    if not items:
+        return []
+    return textwrap.wrap("settling after each step (s): " + ", ".join(items), WRAP_CHARS, initial_indent=indent,
+                         subsequent_indent=indent + "  ")
+
+
+def run_data(res) -> dict[str, Any]:
+    """One experiment's simulate outcome: per mode the status, times and metrics."""
+    runs = {}
+    for m, met in res.metrics.items():
+        status, msg, wall, t_end = res.statuses[m]
+        runs[m] = {"status": str(status), "message": msg, "simulated_s": float(t_end), "wall_s": float(wall),
+                   "metrics": dataclasses.asdict(met), "settling": settling_stats(met.settling_times_s)}
+    return {"name": res.exp.name, "traces_file": show_path(res.exp.traces_path), "runs": runs}
+
+
+def run_lines(res, verbose: bool = False) -> list[str]:
+    lines = []
+    for m, met in res.metrics.items():
+        status, msg, wall, t_end = res.statuses[m]
+        lines.append(f"  {m:5s} {status}: {t_end:.2f} s simulated in {wall:.2f} s wall "
+                     f"({t_end / max(wall, 1e-9):.0f}x real time)")
+        lines.append(f"        RMS e_i {met.rms_e_i_mm * 1e3:.1f} um, peak {met.peak_e_i_mm * 1e3:.1f} um, stroke "
+                     f"{met.stroke_mm:.3f} mm, sensing RMS {met.sensing_rms_mm * 1e3:.1f} um, saturated "
+                     f"{met.saturation_share:.1%}, peak v {met.peak_v_kV:.3f} kV, in domain {met.in_domain}")
+        st = settling_line(met.settling_times_s)
+        if st:
+            lines.append(f"        {st}")
+            if verbose:
+                lines += settling_details(met.settling_times_s, "        ")
+    lines.append(f"  -> {show_path(res.exp.traces_path)}")
+    return lines
+
+
+# ---------------------------------------------------------------------------------------------
+# statics
+# ---------------------------------------------------------------------------------------------
+def _windows(w) -> list[list[float]]:
+    return [] if w is None else [[float(a), float(b)] for a, b in np.asarray(w).reshape(-1, 2)]
+
+
+def _covered(lo: float, hi: float, windows) -> bool | None:
+    """Whether one window holds every force of [lo, hi] (None without windows stored)."""
+    if windows is None:
+        return None
+    return any(a <= lo and hi <= b for a, b in np.asarray(windows).reshape(-1, 2))
+
+
+def statics_data(loaded, s) -> dict[str, Any]:
+    spec = loaded.spec
+    r = s.region
+    ys = None if r is None else r.y_star_mm[np.isfinite(r.y_star_mm)]
+    return {
+        "spec": show_path(loaded.path) if loaded.path else loaded.name, "name": spec.name,
+        "plant": s.plant_kind, "profile": {"kind": s.profile_kind, "k_star_N_per_mm": s.k_star_N_per_mm,
+                                           "y0_star_mm": s.y0_star_mm},
+        "v_max_kV": s.v_max_kV, "usable_v_kV": None if s.usable_v_kV is None else [float(v) for v in s.usable_v_kV],
+        "force_windows_N": _windows(s.force_windows_N), "usable_force_windows_N": _windows(s.usable_force_windows_N),
+        "unstable_band_0V_mm": _windows(s.unstable_band_0V_mm),
+        "unstable_band_vmax_mm": _windows(s.unstable_band_vmax_mm),
+        "zero_force_equilibria": [{"v_kV": float(v), "y_mm": float(y), "stable": bool(st)} for v, y, st in
+                                  zip(s.equilibria_f0_v_kV, s.equilibria_f0_y_mm, s.equilibria_f0_stable)],
+        "force_range_N": None if r is None else [float(r.f_N.min()), float(r.f_N.max())],
+        "desired_y_mm": None if ys is None or not ys.size else [float(ys.min()), float(ys.max())],
+        "inside_force_range": None if r is None else bool(r.ok),
+        "inside_usable": None if r is None else _covered(float(r.f_N.min()), float(r.f_N.max()),
+                                                         s.usable_force_windows_N),
+        "reachable_mm": None if s.reachable_mm is None else [float(v) for v in s.reachable_mm],
+        "design_domain_mm": [spec.design.y_min_mm, spec.design.y_max_mm],
+        "scan_mm": [float(s.y_mm[0]), float(s.y_mm[-1])],
+    }
+
+
+def _window_text(w, unit: str = "N") -> str:
+    if w is None or not len(w):
+        return "none"
+    parts = []
+    for a, b in np.asarray(w).reshape(-1, 2):
+        tag = " (tensile)" if b <= 0 else ""
+        parts.append(f"{_span(a, b)} {unit}{tag}")
+    return ", ".join(parts)
+
+
+def statics_lines(loaded, s) -> list[str]:
+    """What a user needs to pick forces and a design domain, in the order they are needed."""
+    spec = loaded.spec
+    uv = s.usable_v_kV if s.usable_v_kV is not None else np.array([0.0, s.v_max_kV])
+    probe_V = 1e3 * float(uv[0])
+    lines = [f"{show_path(loaded.path) if loaded.path else spec.name}: {s.plant_kind} plant, {s.profile_kind} profile "
+             f"(k* = {s.k_star_N_per_mm:g} N/mm, y0* = {s.y0_star_mm:g} mm), v_max = {s.v_max_kV:g} kV",
+             "forces the actuator can hold on the desired profile (desired point between the static curves):",
+             f"  0 to {s.v_max_kV:g} kV (ideal mode):    {_window_text(s.force_windows_N)}",
+             f"  {uv[0]:g} to {uv[1]:g} kV (usable in rig mode: v_max minus the {probe_V:g} V probe): "
+             f"{_window_text(s.usable_force_windows_N)}"]
+    r = s.region
+    if r is not None:
+        ys = r.y_star_mm[np.isfinite(r.y_star_mm)]
+        lo, hi = float(r.f_N.min()), float(r.f_N.max())
+        if not r.ok:
+            verdict = "OUTSIDE the 0-v_max window for " + ", ".join(f"{_span(a, b)} N" for a, b in r.offending_ranges())
+        elif _covered(lo, hi, s.usable_force_windows_N) is False:
+            verdict = "inside the 0-v_max window but not the usable one: rig runs will saturate u at its ends"
+        else:
+            verdict = "inside the usable window"
+        lines.append(f"force range of the experiment: {_span(lo, hi)} N, {verdict}")
+        if ys.size:
+            lines.append(f"  desired displacement over it: y* = {ys.min():.2f} to {ys.max():.2f} mm")
+    else:
+        lines.append("force range of the experiment: unknown (set design.f_min_N and f_max_N)")
+    if s.reachable_mm is not None:
+        lines.append(f"  static equilibria reachable with u in [0, {s.v_max_kV ** 2:g}] kV^2 over that range: "
+                     f"y = {s.reachable_mm[0]:.2f} to {s.reachable_mm[1]:.2f} mm")
+    bands0 = ", ".join(f"{_span(a, b, 3)} mm" for a, b in s.unstable_band_0V_mm) or "none"
+    bandsv = ", ".join(f"{_span(a, b, 3)} mm" for a, b in s.unstable_band_vmax_mm) or "none"
+    lines.append(f"open-loop unstable (static curve rising with y): {bands0} at 0 V; {bandsv} at {s.v_max_kV:g} kV")
+    eq = []
+    for v in np.unique(s.equilibria_f0_v_kV):
+        sel = s.equilibria_f0_v_kV == v
+        pts = ", ".join(f"{y:.3g}{'' if st else ' (unstable)'}" for y, st in
+                        zip(s.equilibria_f0_y_mm[sel], s.equilibria_f0_stable[sel]))
+        eq.append(f"{v:g} kV: {pts} mm")
+    lines.append("zero-force equilibria: " + ("; ".join(eq) if eq else "none in the scan"))
+    d = spec.design
+    lines.append(f"design domain of the spec: {d.y_min_mm:g} to {d.y_max_mm:g} mm"
+                 + _domain_verdict(s, d.y_min_mm, d.y_max_mm))
+    if s.reachable_mm is not None and (s.reachable_mm[0] < d.y_min_mm or s.reachable_mm[1] > d.y_max_mm):
+        lines.append("  the reachable equilibria extend beyond it: the design's guarantees hold while y stays inside, "
+                     "and simulate stops a run that leaves it")
+    return lines
+
+
+def _domain_verdict(s, lo: float, hi: float) -> str:
+    r = s.region
+    if r is None:
+        return ""
+    ys = r.y_star_mm[np.isfinite(r.y_star_mm)]
+    if not ys.size:
+        return ""
+    if ys.min() >= lo and ys.max() <= hi:
+        return f" (holds the desired displacements, {ys.min() - lo:.2f} / {hi - ys.max():.2f} mm to spare)"
+    return " (does NOT hold every desired displacement: widen it)"
+
+
+# ---------------------------------------------------------------------------------------------
+# batch
+# ---------------------------------------------------------------------------------------------
+def batch_row_line(r) -> str:
+    return (f"{'FAIL' if r.failed else 'ok  '} {r.spec:12s} {r.steps:24s} {r.wall_s:7.1f} s"
+            + (f"  {r.error}" if r.failed else ""))
