@@ -27,7 +27,7 @@ BOX_CHARS = re.compile("[\u2500-\u257f]")
 ANSI = re.compile(r"\x1b\[")
 ANSI_COLOR = re.compile(r"\x1b\[(?:[0-9;]*;)?(?:3[0-7]|9[0-7]|38;[25])")
 """Foreground colour SGR codes (what NO_COLOR turns off; cursor movement and bold may stay)."""
-COMMANDS = ("validate", "statics", "design", "verify", "simulate", "report", "batch")
+COMMANDS = ("validate", "statics", "design", "verify", "simulate", "report", "export", "batch")
 PTY_TIMEOUT_S = 120.0
 
 

@@ -67,7 +67,21 @@ def test_batch_succeeds_for_every_spec(results):
     for r in rows:
         assert r["error"] == "" and r["design"] == "designed"
         assert (results_dir / r["spec"] / "traces.h5").exists()
-        assert len(list((results_dir / r["spec"] / "figures").glob("*.png"))) == 5
+        assert len(list((results_dir / r["spec"] / "figures").glob("*.png"))) == 6  # frequency.png included
+
+
+def test_the_batch_page_shows_every_experiment_and_its_links_resolve(results):
+    from test_page import _Links
+
+    results_dir, _ = results
+    html = (results_dir / "index.html").read_text(encoding="utf-8")
+    p = _Links()
+    p.feed(html)
+    files = [u for u in p.links if not u.startswith("#")]
+    assert [u for u in files if not (results_dir / u).is_file()] == []
+    for spec in SPECS.glob("*.yaml"):
+        assert f'id="{spec.stem}"' in html and f'src="{spec.stem}/figures/run_{spec.stem}.png"' in html
+    assert '<tr class="fail">' not in html and 'class="bad"' not in html
 
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in SPECS.glob("*.yaml")))
