@@ -317,12 +317,25 @@ def _handles(axes, ordered: bool = True) -> tuple[list, list[str]]:
     return [seen[lab] for lab in labels], labels
 
 
+LEGEND_MIN_ALPHA, LEGEND_MIN_LW = 0.8, 1.2
+"""A faint line (a noisy band drawn light, under the others) gets this much opacity and width in
+its legend entry, so that the entry can be read at paper size."""
+
+
+def _legible(leg) -> None:
+    for line in leg.get_lines():
+        alpha = line.get_alpha()
+        if alpha is not None and alpha < LEGEND_MIN_ALPHA:
+            line.set_alpha(LEGEND_MIN_ALPHA)
+            line.set_linewidth(max(line.get_linewidth(), LEGEND_MIN_LW))
+
+
 def _figure_legend(fig, axes, style: FigureStyle, ncol: int | None = None) -> None:
     """One legend for the figure, above the panels (paper sizes)."""
     handles, labels = _handles(axes)
     if handles:
         n = ncol or (2 if style.single else 4)
-        fig.legend(handles, labels, loc="outside upper center", ncol=min(n, len(labels)), frameon=False)
+        _legible(fig.legend(handles, labels, loc="outside upper center", ncol=min(n, len(labels)), frameon=False))
 
 
 def _legend_below(ax, ncol: int = 2, ordered: bool = True) -> None:
@@ -330,14 +343,14 @@ def _legend_below(ax, ncol: int = 2, ordered: bool = True) -> None:
     a curve."""
     handles, labels = _handles([ax], ordered)
     if handles:
-        ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=min(ncol, len(labels)),
-                  frameon=False)
+        _legible(ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.2),
+                           ncol=min(ncol, len(labels)), frameon=False))
 
 
 def _legend_right(ax, ordered: bool = True) -> None:
     handles, labels = _handles([ax], ordered)
     if handles:
-        ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.005, 1.0), frameon=False)
+        _legible(ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.005, 1.0), frameon=False))
 
 
 def _panel_title(ax, letter: str | None, text: str, style: FigureStyle, paper_text: str | None = None) -> None:
@@ -527,7 +540,8 @@ def _y_bracket(ax, a: float, b: float, text: str, style: FigureStyle) -> None:
                 arrowprops=dict(arrowstyle=arrow, color="tab:orange", lw=1.2, shrinkA=0, shrinkB=0,
                                 mutation_scale=4 if style.paper else 7), annotation_clip=False)
     ax.annotate(f"{text}: y = {a:.2f} to {b:.2f} mm", xy=(0.5 * (lo + hi), 0.055), xycoords=("data", "axes fraction"),
-                ha="center", va="bottom", color="tab:orange",
+                ha="center", va="bottom", color="tab:orange", zorder=20,
+                bbox=dict(facecolor="white", edgecolor="none", alpha=0.8, pad=0.6),
                 fontsize=PAPER_FONT_PT if style.paper else SCREEN_FONT_PT - 1)
 
 
