@@ -65,8 +65,7 @@ import typer
 from typer.core import TyperGroup
 
 from . import __version__
-from .errors import (BatchFailed, DeaIcError, Interrupted, NumericalError, ResultFileError, SpecError, StudyFailed,
-                     UsageError)
+from .errors import BatchFailed, DeaIcError, Interrupted, NumericalError, ResultFileError, SpecError, StudyFailed, UsageError
 from .output import Output, error_message, error_object, relative_text
 from .workspace import DEFAULT_OUT, LOCK_TIMEOUT_S, Experiment, resolve_target, set_current
 
@@ -581,8 +580,7 @@ def _run_study(out: Output, plan, scheduler: str | None, workers: int | None) ->
             task.update(done)
         res = run_study(plan, scheduler, workers, update, _state["lock_timeout_s"], on_wait=out.note)
     summary = dict(res.summary)
-    summary["study"] = {k: out.path(v) if k in ("spec", "design") and v.startswith("/") else v
-                        for k, v in summary["study"].items()}
+    summary["study"] = {k: out.path(v) if k in ("spec", "design") else v for k, v in summary["study"].items()}
     out.data.update(summary, folder=out.path(plan.folder.root), ran=res.ran, reused=res.reused, errors=res.errors,
                     files=[out.path(p) for p in res.paths])
     out.line(f"ran {res.ran} samples ({res.reused} already stored)")
@@ -647,7 +645,7 @@ def montecarlo(out: Output, target: str | None = typer.Argument(None, help="Spec
     from .studies.run import plan_montecarlo
 
     plan = plan_montecarlo(target, results, vary, n, seeds, seed, modes, duration, study, store_traces, certificate,
-                           _state["lock_timeout_s"], on_wait=out.note)
+                           _state["lock_timeout_s"], on_wait=out.note, on_note=out.note)
     _run_study(out, plan, scheduler, workers)
 
 

@@ -24,7 +24,7 @@ def test_no_subcommand_prints_help_as_a_usage_error(tmp_path):
     assert res.code == 0 and res.out.startswith("dea-ic ")
 
 
-@pytest.mark.parametrize("cmd", ["validate", "design", "verify", "simulate", "report", "batch"])
+@pytest.mark.parametrize("cmd", ["validate", "design", "verify", "simulate", "report", "batch", "montecarlo", "sweep"])
 def test_every_subcommand_has_help_with_an_example(cmd, tmp_path):
     res = run_cli([cmd, "--help"], tmp_path)
     assert res.code == 0 and "Example: dea-ic" in res.out

@@ -27,7 +27,8 @@ BOX_CHARS = re.compile("[\u2500-\u257f]")
 ANSI = re.compile(r"\x1b\[")
 ANSI_COLOR = re.compile(r"\x1b\[(?:[0-9;]*;)?(?:3[0-7]|9[0-7]|38;[25])")
 """Foreground colour SGR codes (what NO_COLOR turns off; cursor movement and bold may stay)."""
-COMMANDS = ("validate", "statics", "design", "verify", "simulate", "report", "export", "batch")
+COMMANDS = ("validate", "statics", "design", "verify", "simulate", "report", "export", "batch", "montecarlo",
+            "sweep")
 PTY_TIMEOUT_S = 120.0
 
 
@@ -75,6 +76,8 @@ def test_every_command_that_reports_has_json(designed_dir):
     (["verify", "missing.h5"], None, 6, "results_file"),
     (["batch", "no-such-folder"], None, 2, "usage"),
     (["design", "--bogus"], None, 2, "usage"),
+    (["montecarlo", "bad.yaml", "--vary", "plant.reference.xi=[0.5,1.5]"], LIN, 2, "usage"),
+    (["sweep", "bad.yaml", "--grid", "shaping.omega_k_rad_per_s=5,-1"], LIN, 2, "usage"),
 ])
 def test_json_failures_print_one_object_with_the_error(tmp_path, args, spec_text, code, kind):
     if spec_text is not None:
@@ -208,6 +211,33 @@ def test_usage_errors_are_plain_on_a_terminal_too(tmp_path, env):
     lines = tty.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: dea-ic design: No such option: --bogus")
     assert lines[0].endswith("(see 'dea-ic design --help')")
+
+
+@pytest.mark.slow
+def test_a_study_reports_through_the_same_layer(tmp_path):
+    """montecarlo: the progress bar on a terminal counts samples; piped, --json is the summary and
+    nothing else, --quiet prints nothing; paths relative.  (Two draws of a one-second ideal run
+    without the certificate: the second and third invocations reuse the stored samples.)"""
+    write_spec(tmp_path, "lin", LIN)
+    args = ["montecarlo", "lin.yaml", "--n", "2", "--vary", "plant.reference.C10_MPa=5%", "--modes", "ideal",
+            "--certificate", "off", "--workers", "1"]
+    code, out, tty = _run_with_tty_stderr(args, tmp_path, {"TERM": "xterm"})
+    assert code == 0, tty
+    assert "montecarlo of lin" in tty and ANSI.search(tty)  # the bar, on stderr
+    assert out.startswith("montecarlo: 2 samples x 1 mode(s) (ideal), 1 s each  ->  results/lin/montecarlo\n")
+    assert "ran 2 samples (0 already stored)" in out and not ANSI.search(out)
+    res = subprocess.run([sys.executable, "-m", "dea_ic_cli.cli", *args, "--json"], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=PTY_TIMEOUT_S, env=dict(os.environ, TERM="xterm"))
+    assert res.returncode == 0, res.stderr
+    doc = json.loads(res.stdout)
+    assert doc["command"] == "montecarlo" and "error" not in doc
+    assert (doc["ran"], doc["reused"], doc["errors"]) == (0, 2, 0) and doc["modes"]["ideal"]["runs"] == 2
+    assert doc["folder"] == "results/lin/montecarlo" and "results/lin/montecarlo/table.csv" in doc["files"]
+    assert doc["study"]["spec"] == "lin.yaml"
+    assert "montecarlo of" not in res.stderr and not ANSI.search(res.stderr)  # piped: no bar
+    assert str(tmp_path) not in res.stdout + res.stderr
+    res = run_cli([*args, "-q"], tmp_path)
+    assert res.code == 0 and res.out == "", res.out
 
 
 @pytest.mark.slow

@@ -53,6 +53,6 @@ def test_the_cli_doc_lists_every_command(tmp_path):
     text = (DOCS / "cli.md").read_text(encoding="utf-8")
     help_text = run_cli(["--help"], tmp_path).out
     commands = re.findall(r"^  (\w+)  ", help_text.split("Commands:")[1], flags=re.M)
-    assert {"validate", "statics", "design", "verify", "simulate", "report", "batch"} <= set(commands)
+    assert {"validate", "statics", "design", "verify", "simulate", "report", "batch", "montecarlo", "sweep"} <= set(commands)
     for c in commands:
         assert f"`dea-ic {c}" in text, c

@@ -19,7 +19,7 @@ PACKAGE = ROOT / "dea_ic_cli"
 CORE = ("dea_ic_cli.model", "dea_ic_cli.design", "dea_ic_cli.sim", "dea_ic_cli.sensing")
 FORBIDDEN_IN_CORE = {"h5py", "matplotlib", "typer", "yaml", "distributed", "dask", "pyarrow", "rich"}
 EDGES = ("dea_ic_cli.io", "dea_ic_cli.cli", "dea_ic_cli.pipeline", "dea_ic_cli.batch", "dea_ic_cli.workspace",
-         "dea_ic_cli.identity", "dea_ic_cli.export", "dea_ic_cli.studies")
+         "dea_ic_cli.identity", "dea_ic_cli.export", "dea_ic_cli.studies", "dea_ic_cli.output")
 SCHEMA = "dea_ic_cli.spec"
 """The spec schema: the core reads its frozen dataclasses (ForceSpec, SimulationSpec, ...), and it
 is the one module that parses YAML.  Its own ``import yaml`` is therefore not followed; every
@@ -31,7 +31,7 @@ HOMES = {"h5py": {"dea_ic_cli.io.hdf5", "dea_ic_cli.io.mapper"}, "matplotlib": {
          "cvxpy": set(),  # the conic data go to the solvers directly; only benchmarks/ uses cvxpy
          "control": {"dea_ic_cli.export.control_models"},
          "distributed": {"dea_ic_cli.studies.executor"}, "pyarrow": {"dea_ic_cli.studies.summary"},
-         "rich": {"dea_ic_cli.cli"}}
+         "rich": {"dea_ic_cli.output"}}
 
 
 def _module_name(path: Path) -> str:

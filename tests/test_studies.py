@@ -265,8 +265,8 @@ def test_a_failing_sample_is_recorded_and_the_others_run(tmp_path):
     are errors with that reason; the others run; the command exits 7."""
     spec = write_spec(tmp_path, "lin", FAST_DESIGN + QUICK_RUN + "profile: {k_star_N_per_mm: 0.2}\n")
     res = _cli(["montecarlo", spec.name, "--n", "8", "--vary", "plant.reference.r_out_mm=[5.5,11.0]",
-                "--vary", "sensing.noise_v_V=N(0.2,0.05)", "--duration", "0.3", "--workers", "2", "--modes", "ideal"],
-               tmp_path)
+                "--vary", "sensing.noise_v_V=N(0.2,0.05)", "--duration", "0.3", "--workers", "2", "--modes", "ideal",
+                "--json"], tmp_path)
     assert res.returncode == 7, res.stderr
     table = read_table(tmp_path / "results" / "lin" / "montecarlo" / "table.parquet")
     r_out = np.array(table["plant.reference.r_out_mm"])
@@ -277,6 +277,9 @@ def test_a_failing_sample_is_recorded_and_the_others_run(tmp_path):
     assert all("r_out_mm" in table["reason"][i] for i in np.flatnonzero(bad))
     assert np.all(outcome[~bad] != "error")
     assert f"error: {int(bad.sum())} run(s) could not run" in res.stderr
+    doc = json.loads(res.stdout)  # the summary, and the error object of every command
+    assert doc["error"]["code"] == 7 and doc["error"]["kind"] == "study_failed"
+    assert doc["errors"] == int(bad.sum()) and doc["modes"]["ideal"]["outcomes"]["error"] == int(bad.sum())
 
 
 @pytest.mark.slow

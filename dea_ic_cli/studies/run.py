@@ -99,11 +99,12 @@ def study_folder(results_dir: Path, name: str) -> StudyFolder:
 # ---------------------------------------------------------------------------------------------
 def plan_montecarlo(target: str | None, out: Path, vary: list[str], n: int, seeds: int, seed: int,
                     modes: str | None, duration_s: float | None, study: str, store_traces: bool,
-                    certificate: str = "dense", lock_timeout_s: float = LOCK_TIMEOUT_S, on_wait=None) -> Plan:
+                    certificate: str = "dense", lock_timeout_s: float = LOCK_TIMEOUT_S, on_wait=None,
+                    on_note=None) -> Plan:
     """The samples of a Monte-Carlo study of ``target`` (spec file, results folder or current).
 
     Designs first when the experiment has no design.h5 (holding the experiment's lock, like
-    ``dea-ic design``); a bad argument is refused before that."""
+    ``dea-ic design``, and saying so through ``on_note``); a bad argument is refused before that."""
     from ..workspace import resolve_target
 
     if not 1 <= n <= 1_000_000:
@@ -119,10 +120,11 @@ def plan_montecarlo(target: str | None, out: Path, vary: list[str], n: int, seed
     exp = resolve_target(target, out)
     with experiment_lock(exp.results_dir, "montecarlo", lock_timeout_s, on_wait):
         return _plan_montecarlo(exp, out, vary, n, seeds, seed, run_modes, duration_s, study, store_traces,
-                                certificate)
+                                certificate, on_note)
 
 
-def _plan_montecarlo(exp, out, vary, n, seeds, seed, run_modes, duration_s, study, store_traces, certificate) -> Plan:
+def _plan_montecarlo(exp, out, vary, n, seeds, seed, run_modes, duration_s, study, store_traces, certificate,
+                     on_note=None) -> Plan:
     """:func:`plan_montecarlo` with the experiment's lock held (it may design, and reads design.h5)."""
     from ..identity import check_design_for_spec, spec_identity
     from ..io.hdf5 import read_design
@@ -141,6 +143,8 @@ def _plan_montecarlo(exp, out, vary, n, seeds, seed, run_modes, duration_s, stud
     dists = parse_vary(vary, loaded)  # bad arguments are refused before anything is designed
     sim_over, dur, warm = _run_overrides(loaded.spec, duration_s)
     if df is None:
+        if on_note is not None:
+            on_note(f"no design for {exp.name} yet: designing first")
         _, d, _ = design_step(exp.spec_path, out)
         raise_for_design_status(d.status, d.advice)
         df = read_design(exp.design_path)
