@@ -180,8 +180,10 @@ def run_lines(res, verbose: bool = False) -> list[str]:
         status, msg, wall, t_end = res.statuses[m]
         lines.append(f"  {m:5s} {status}: {t_end:.2f} s simulated in {wall:.2f} s wall "
                      f"({t_end / max(wall, 1e-9):.0f}x real time)")
+        sensing = ("y measured (ideal mode)" if m == "ideal"
+                   else f"sensing RMS {met.sensing_rms_mm * 1e3:.1f} um")
         lines.append(f"        RMS e_i {met.rms_e_i_mm * 1e3:.1f} um, peak {met.peak_e_i_mm * 1e3:.1f} um, stroke "
-                     f"{met.stroke_mm:.3f} mm, sensing RMS {met.sensing_rms_mm * 1e3:.1f} um, saturated "
+                     f"{met.stroke_mm:.3f} mm, {sensing}, saturated "
                      f"{met.saturation_share:.1%}, peak v {met.peak_v_kV:.3f} kV, in domain {met.in_domain}")
         st = settling_line(met.settling_times_s)
         if st:

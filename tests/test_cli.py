@@ -346,3 +346,12 @@ def test_a_spec_without_design_block_is_never_reported_as_designed(tmp_path):
     assert res.code == 4 and "self-sensed rig loop slowest decay" in res.err
     res = run_cli(["simulate"], tmp_path)
     assert res.code == 4 and "verification failed" in res.err
+
+
+def test_the_ideal_run_line_does_not_report_a_sensing_error(tmp_path):
+    """Ideal mode feeds back the measured y: its run line says so instead of a 0.0 um sensing RMS."""
+    spec = write_spec(tmp_path, "above", ABOVE + "force: {kind: steps, points: [[0, 0.02]]}\n")
+    res = run_cli(["simulate", str(spec)], tmp_path)
+    assert res.code == 0, res.err
+    ideal = [ln for ln in res.out.splitlines() if "RMS e_i" in ln]
+    assert ideal and "y measured (ideal mode)" in ideal[0] and "sensing RMS" not in ideal[0], res.out
