@@ -41,39 +41,47 @@ def checks_data(checks) -> list[dict[str, Any]]:
     return [dataclasses.asdict(c) for c in checks]
 
 
-def uncertainty_data(v) -> dict[str, Any]:
-    """Worst case per uncertain metric: value, where (y and sample), and the driving parameters."""
+def uncertain_worst(v):
+    """(metric, worst sample, worst value, y there, rank correlations (P,)) per uncertain metric: the
+    dense-grid metrics, then the operating-point ones (the least u headroom is the worst)."""
+    from .design.operating import OP_METRICS
     from .design.verify import UNCERTAIN_METRICS
 
+    for i, name in enumerate(UNCERTAIN_METRICS):
+        col = v.uncertain_worst_by_sample[:, i]
+        j = int(np.argmax(col))
+        yield name, j, float(col[j]), float(v.uncertain_worst_y_by_sample[j, i]), v.uncertain_drivers[i]
+    if v.uncertain_op_worst_by_sample is not None:
+        for i, name in enumerate(OP_METRICS):
+            col = v.uncertain_op_worst_by_sample[:, i]
+            j = int(np.argmin(col)) if name == "op_u_headroom" else int(np.argmax(col))
+            yield name, j, float(col[j]), float(v.uncertain_op_y_by_sample[j, i]), v.uncertain_op_drivers[i]
+
+
+def uncertainty_data(v) -> dict[str, Any]:
+    """Worst case per uncertain metric: value, where (y and sample), and the driving parameters."""
     out: dict[str, Any] = {"note": "verified on samples of the parameter box, not proven for the box",
                            "parameters": list(v.uncertain_parameter_names), "samples": v.uncertain_samples.tolist(),
                            "sample_kinds": list(v.uncertain_sample_kinds), "worst_sample": v.worst_sample,
                            "metrics": {}}
-    for i, name in enumerate(UNCERTAIN_METRICS):
-        col = v.uncertain_worst_by_sample[:, i]
-        j = int(np.argmax(col))
-        out["metrics"][name] = dict(worst=float(col[j]), sample=j, y_mm=float(v.uncertain_worst_y_by_sample[j, i]),
-                                    rank_correlation=dict(zip(v.uncertain_parameter_names,
-                                                              (float(c) for c in v.uncertain_drivers[i]))))
+    for name, j, val, y, drv in uncertain_worst(v):
+        out["metrics"][name] = dict(worst=val, sample=j, y_mm=y,
+                                    rank_correlation=dict(zip(v.uncertain_parameter_names, (float(c) for c in drv))))
     out["calibration_bias_mm_max"] = float(np.max(v.uncertain_calibration_bias_mm))
     return out
 
 
 def uncertainty_lines(v) -> list[str]:
     """Human-readable worst cases of the uncertainty checks."""
-    from .design.verify import UNCERTAIN_METRICS
-
     names = v.uncertain_parameter_names
     lines = [f"uncertainty: {v.uncertain_samples.shape[0]} plant samples of {', '.join(names)} "
              f"(verified on these samples, not proven for the box)"]
-    for i, name in enumerate(UNCERTAIN_METRICS):
-        col = v.uncertain_worst_by_sample[:, i]
-        j = int(np.argmax(col))
+    for name, j, val, y, corr in uncertain_worst(v):
         pars = ", ".join(f"{n} = {x:.4g}" for n, x in zip(names, v.uncertain_samples[j]))
-        drivers = sorted(zip(names, v.uncertain_drivers[i]), key=lambda t: -abs(t[1]) if np.isfinite(t[1]) else 0)
+        drivers = sorted(zip(names, corr), key=lambda t: -abs(t[1]) if np.isfinite(t[1]) else 0)
         drv = ", ".join(f"{n} ({c:+.2f})" for n, c in drivers if np.isfinite(c))
-        lines.append(f"  worst {name}: {col[j]:.4g} at y = {v.uncertain_worst_y_by_sample[j, i]:.3f} mm, sample {j} "
-                     f"({pars}); rank correlation: {drv or 'n/a'}")
+        lines.append(f"  worst {name}: {val:.4g} at y = {y:.3f} mm, sample {j} ({pars}); rank correlation: "
+                     f"{drv or 'n/a'}")
     lines.append(f"  calibration bias (nominal Ce(y) on a sampled plant): up to "
                  f"{np.max(v.uncertain_calibration_bias_mm) * 1e3:.0f} um")
     return lines

@@ -11,8 +11,10 @@ import pytest
 from conftest import FAST_DESIGN, run_cli, write_spec
 
 SHORT_RUN = "simulation: {duration_s: 1.5, warmup_s: 0.5}\n"
-FLOW_SPEC = (FAST_DESIGN + SHORT_RUN + "profile: {k_star_N_per_mm: 0.2}\n"
-             "force: {kind: sine, frequency_hz: 1.0, mean_N: 0.04, amplitude_N: 0.02}\n")
+WINDOW_FORCE = "force: {kind: sine, frequency_hz: 1.0, mean_N: 0.04, amplitude_N: 0.02}\n"
+"""0.02-0.06 N, inside the k* = 0.2 N/mm window (the default 0.006-0.026 N needs u < 0 at its low end)."""
+FLOW_SPEC = FAST_DESIGN + SHORT_RUN + "profile: {k_star_N_per_mm: 0.2}\n" + WINDOW_FORCE
+LIN_SPEC = FAST_DESIGN + "profile: {k_star_N_per_mm: 0.2}\n" + WINDOW_FORCE
 
 
 def test_no_subcommand_prints_help_as_a_usage_error(tmp_path):
@@ -53,19 +55,20 @@ def test_bad_spec_through_the_console_script(tmp_path):
 
 
 def test_design_writes_verified_design_and_json(tmp_path):
-    spec = write_spec(tmp_path, "lin", FAST_DESIGN + "profile: {k_star_N_per_mm: 0.2}\n")
+    spec = write_spec(tmp_path, "lin", LIN_SPEC)
     res = run_cli(["design", str(spec), "--json"], tmp_path)
     assert res.code == 0, res.err
     summary = json.loads(res.out)
     assert summary["status"] == "designed" and len(summary["K"]) == 3
-    assert [c["passed"] for c in summary["checks"]] == [True] * 13  # 9 of the certificate, 4 of the loop
+    # 9 of the certificate, 4 of the loop, 2 of the operating point
+    assert [c["passed"] for c in summary["checks"]] == [True] * 15
     f = tmp_path / "results" / "lin" / "design.h5"
     with h5py.File(f) as h5:
         assert h5["design/K"].attrs["units"] == "kV^2 per unit of each x_m entry (K_element_units)"
         assert list(h5["design"].attrs["state_units"]) == ["mm s", "mm", "mm/s"]
     assert not list(f.parent.glob(".*tmp*"))  # no temporary file left behind
     res = run_cli(["verify", str(f)], tmp_path)
-    assert res.code == 0 and "certificate verified (13 checks passed)" in res.out
+    assert res.code == 0 and "certificate verified (15 checks passed)" in res.out
 
 
 def test_infeasible_design_exits_3(tmp_path):
@@ -307,7 +310,7 @@ def test_a_tampered_gain_fails_verify(tmp_path):
     from dea_ic_cli.io.hdf5 import read_design, write_design
     from dea_ic_cli.spec import load_spec
 
-    spec = write_spec(tmp_path, "lin", FAST_DESIGN + "profile: {k_star_N_per_mm: 0.2}\n")
+    spec = write_spec(tmp_path, "lin", LIN_SPEC)
     res = run_cli(["design", str(spec)], tmp_path)
     assert res.code == 0, res.err
     f = tmp_path / "results" / "lin" / "design.h5"

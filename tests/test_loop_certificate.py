@@ -249,7 +249,7 @@ def test_uncertainty_finds_the_destabilising_corner():
     v = d.verification
     assert d.status == "verification_failed" and d.K is None
     unc = [c for c in v.checks if "worst of 8 plant samples" in c.name]
-    assert len(unc) == 6
+    assert len(unc) == 8  # six frozen-point loop checks and two operating-point checks
     abscissa = next(c for c in unc if c.name.startswith("continuous closed-loop spectral abscissa"))
     assert not abscissa.passed and abscissa.value > 0
     assert v.uncertain_parameter_names == ("F_n_N", "C10_MPa")

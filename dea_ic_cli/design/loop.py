@@ -109,6 +109,10 @@ class LoopSettings:
         rig.load_cell_noise_mN in N.
     u_range_kV2 : float
         Width of the rig's actuation range [V_p^2, (v_max - V_p)^2] of u.
+    u_min_kV2, u_max_kV2 : float
+        That range's ends (:func:`~dea_ic_cli.sim.setup.actuation_limits`, as the controller clamps).
+    v_max_kV : float
+        The spec's voltage limit (the ideal mode's range is [0, v_max^2]).
     """
 
     acquisition_rate_hz: float
@@ -133,15 +137,18 @@ class LoopSettings:
     force_kd_s: float
     load_cell_noise_N: float
     u_range_kV2: float
+    u_min_kV2: float = 0.0
+    u_max_kV2: float = float("nan")
+    v_max_kV: float = float("nan")
 
     @classmethod
     def from_spec(cls, spec) -> LoopSettings:
         # the constants the emulation's observer and contact use (one home, in the runner)
-        from ..sim.setup import LOAD_CELL_DAMPING_RATIO, OBSERVER_DAMPING
+        from ..sim.setup import LOAD_CELL_DAMPING_RATIO, OBSERVER_DAMPING, actuation_limits
 
         sim, sn, rig = spec.simulation, spec.sensing, spec.rig
         bp = design_bandpass(sn.bandpass_low_hz, sn.bandpass_high_hz, sim.acquisition_rate_hz)
-        V_h = min(sn.probe_amplitude_V * 1e-3, 0.5 * spec.v_max_kV)  # the rig's probe headroom
+        u_lo, u_hi = actuation_limits(spec.v_max_kV, sn.probe_amplitude_V, rig_mode=True)
         return cls(
             acquisition_rate_hz=float(sim.acquisition_rate_hz), control_rate_hz=float(sim.control_rate_hz),
             force_loop_rate_hz=float(sim.force_loop_rate_hz), control_delay_samples=int(sim.control_delay_samples),
@@ -157,7 +164,8 @@ class LoopSettings:
             load_cell_damping_ratio=float(LOAD_CELL_DAMPING_RATIO),
             force_kp=float(rig.force_kp), force_ki_per_s=float(rig.force_ki_per_s), force_kd_s=float(rig.force_kd_s),
             load_cell_noise_N=float(rig.load_cell_noise_mN) * 1e-3,
-            u_range_kV2=float((spec.v_max_kV - V_h) ** 2 - V_h**2),
+            u_range_kV2=float(u_hi - u_lo), u_min_kV2=float(u_lo), u_max_kV2=float(u_hi),
+            v_max_kV=float(spec.v_max_kV),
         )
 
     @property

@@ -284,7 +284,7 @@ def _synthesise(loaded: LoadedSpec) -> Design:
                         f"domain [{spec.design.y_min_mm:g}, {spec.design.y_max_mm:g}] mm: the guarantees hold "
                         f"only while y stays in the domain (simulate stops a run that leaves it)")
 
-    setup = VerificationSetup.from_spec(spec, plant, profile, shaping, y, yd)
+    setup = VerificationSetup.from_spec(spec, plant, profile, shaping, y, yd, f_range)
     aug, aug_dense = setup.aug_grid, setup.aug_dense
     W = weight_matrix(spec, aug.n_m)
     norm0 = normalisation_for(aug, plant, profile, shaping, v_max)
@@ -488,6 +488,22 @@ def advice_for(ver: Verification, setup: VerificationSetup) -> str:
         reasons.append(f"the gain is too large for the measurement noise: it drives u with an RMS of {c.value:.3g} "
                        f"of the actuation range (limit {c.limit:g}) at y = {c.where_y_mm:.2f} mm")
         want(*smaller_gain)
+    op_dom = [c for c in fails if c.name.startswith("operating point: true equilibrium")]
+    op_u = [c for c in fails if c.name.startswith("operating point: headroom")]
+    if op_dom:
+        c = op_dom[0]
+        reasons.append(f"for a constant force the loop settles outside the design domain ({_fmt_check(c)}, y* "
+                       f"the desired displacement): the integral action holds the estimate on the desired curve, "
+                       f"and the true actuator sits where that estimate is read (the nominal calibration Ce(y) "
+                       f"inverted on this plant's Ce, the observer's static offset)")
+        want("widen the design domain (design.y_min_mm / y_max_mm) around the true equilibria",
+             "narrow the force range or move the profile (profile.y0_star_mm, k_star) further inside the domain")
+    if op_u:
+        c = op_u[0]
+        reasons.append(f"the u that holds the loop's equilibrium leaves less than the noise margin to the actuation "
+                       f"range ({_fmt_check(c)}): u would sit at a limit and the integral action would wind up")
+        want("narrow the force range or move the profile (profile.y0_star_mm, k_star) so that the desired curve keeps "
+             "away from the 0 V and v_max static curves", "raise v_max_kV", "lower the measurement noise or the gain")
     if any("worst of" in n for n in names) and ver.worst_sample is not None and setup.samples is not None:
         reasons.append(f"worst-case plant: sample {ver.worst_sample} ({setup.samples.describe(ver.worst_sample)}); "
                        f"the design for the nominal plant does not carry it")
@@ -507,7 +523,8 @@ def reverify(loaded: LoadedSpec, certificate: Certificate, uncertainty: bool = T
     spec = loaded.spec
     plant, profile, shaping = model_from_spec(loaded)
     y, yd = grids(spec)
-    setup = VerificationSetup.from_spec(spec, plant, profile, shaping, y, yd)
+    setup = VerificationSetup.from_spec(spec, plant, profile, shaping, y, yd,
+                                        force_range(spec, loaded.path.parent if loaded.path else None))
     c = certificate
     cert = Certificate(np.asarray(c.P1, dtype=float), np.asarray(c.P2, dtype=float), np.asarray(c.Y, dtype=float),
                        np.asarray(c.K, dtype=float), float(c.gamma), float(c.lam), np.asarray(c.W, dtype=float),

@@ -19,8 +19,15 @@ Self-sensed rig loop (:mod:`.loop`, ``rig``)
     the loop of the emulation's rig mode (self-sensing chain and observer, actuator and load cell,
     force loop): the same decay margin; the RMS of u driven by the measured self-sensing and
     load-cell noise must stay below ``NOISE_U_RMS_MAX_FRACTION`` of the actuation range.
+Operating point (:mod:`.operating`, when the experiment's force range is known)
+    where the loop settles for each constant force of the experiment's range: the controller puts
+    its estimate on the desired curve, the true actuator sits wherever that estimate is produced
+    (calibration bias of the model's Ce(y) on the truth's, the observer's static offset).  That true
+    equilibrium must lie in the design domain and the u holding it must keep ``U_NOISE_SIGMAS``
+    noise RMS of headroom inside the actuation range.  Static: a necessary condition, not a proof
+    that the transients stay inside.
 Plant uncertainty (when the spec has an ``uncertainty`` section)
-    the continuous, sampled-data and rig checks with the same K for every plant of a sample of the
+    the continuous, sampled-data, rig and operating-point checks with the same K for every plant of a sample of the
     parameter box (the nominal model in the calibration and the observer, the sampled plant as the
     truth); the worst case, where it occurs and which parameters drive it are reported.  Verified
     on samples, not proven for the box.
@@ -50,6 +57,16 @@ from ..spec import Spec
 from .conditions import Normalisation, NormalisedPlant, bmi19, lmi24, lmi27
 from .loop import RIG, SAMPLED, LoopSettings, build_loop, decay_rates, hinf_force_to_z, loop_noise
 from .norms import HINF_REL_TOL, hinf_norm, hinf_norm_batch  # noqa: F401  (hinf_norm re-exported)
+from .operating import (
+    OP_METRICS,
+    U_NOISE_SIGMAS,
+    OperatingPoints,
+    believed_displacement,
+    domain_excess,
+    force_points,
+    operating_points,
+    u_headroom,
+)
 
 log = logging.getLogger(__name__)
 
@@ -75,11 +92,12 @@ SENSING_NOISE_POINTS = 9
 """Displacements at which the self-sensing noise is measured (spread over the dense grid and
 interpolated linearly between them)."""
 
-CAL_SCAN_POINTS = 4001
-"""Resolution of the nominal calibration curve inverted to find the believed y_raw of a sampled plant."""
-
 UNCERTAIN_METRICS = ("spectral_abscissa", "hinf", "sampled_decay", "sampled_hinf", "rig_decay", "u_noise_fraction")
-"""Per-plant-sample quantities of the uncertainty checks (order of the uncertain_* arrays)."""
+"""Per-plant-sample quantities of the uncertainty checks on the dense grid (order of the uncertain_* arrays);
+the operating-point quantities follow them in :data:`~.operating.OP_METRICS` (order of the uncertain_op_* arrays)."""
+
+PLANT_METRICS = UNCERTAIN_METRICS + OP_METRICS
+"""The values of :func:`plant_checks`, in the order of its checks."""
 
 
 @dataclass(frozen=True)
@@ -88,7 +106,7 @@ class Check:
 
     name: str = field(metadata=declared("-", "what is checked, with its unit where it has one"))
     value: float = field(metadata=declared("unit named in the check", "the evaluated quantity"))
-    relation: str = field(metadata=declared("-", "'<', '<=' or '>': how value must compare with limit"))
+    relation: str = field(metadata=declared("-", "'<', '<=', '>' or '>=': how value must compare with limit"))
     limit: float = field(metadata=declared("unit named in the check", "the bound the value is compared with"))
     passed: bool = field(metadata=declared("-", "value relation limit holds"))
     where_y_mm: float | None = field(default=None, metadata=declared(
@@ -216,6 +234,39 @@ class Verification:
     uncertain_rig_true_feedback_decay: float | None = field(default=None, metadata=declared(
         "1/s", "slowest decay of the rig loop fed the true y, for the plant sample worst in the rig-loop decay "
                "(diagnosis of the sensing's share)"))
+    op_f_N: np.ndarray | None = field(default=None, metadata=declared(
+        "N", "operating point: constant forces over the experiment's range, axis 0 = force", shape="(n_f,)"))
+    op_y_star_mm: np.ndarray | None = field(default=None, metadata=declared(
+        "mm", "operating point: desired displacement y*(f) where the controller puts its estimate, axis 0 = force",
+        "(2), (9)", shape="(n_f,)"))
+    op_y_rig_mm: np.ndarray | None = field(default=None, metadata=declared(
+        "mm", "operating point: true displacement the self-sensed rig loop settles to (nominal plant; NaN: none "
+        "found), axis 0 = force", shape="(n_f,)"))
+    op_u_rig_kV2: np.ndarray | None = field(default=None, metadata=declared(
+        "kV^2", "operating point: u holding the rig's equilibrium, axis 0 = force", "(1)", shape="(n_f,)"))
+    op_u_margin_kV2: np.ndarray | None = field(default=None, metadata=declared(
+        "kV^2", "operating point: headroom the holding u must keep from each limit (U_NOISE_SIGMAS x the RMS of its "
+        "noise there), axis 0 = force", shape="(n_f,)"))
+    op_domain_excess_mm: np.ndarray | None = field(default=None, metadata=declared(
+        "mm", "operating point: how far the true equilibria (rig and ideal mode) lie beyond the design domain "
+        "(<= 0 required; inf: none found), axis 0 = force", shape="(n_f,)"))
+    op_u_headroom: np.ndarray | None = field(default=None, metadata=declared(
+        "-", "operating point: headroom of the holding u from the range limits beyond its noise margin, as a "
+        "fraction of the actuation range (>= 0 required), axis 0 = force", shape="(n_f,)"))
+    u_min_kV2: float = field(default=float("nan"), metadata=declared("kV^2", "lower end of the rig's actuation range of u"))
+    u_max_kV2: float = field(default=float("nan"), metadata=declared("kV^2", "upper end of the rig's actuation range of u"))
+    uncertain_op_worst_by_sample: np.ndarray | None = field(default=None, metadata=declared(
+        "mm; fraction of the actuation range", "operating-point quantities (OP_METRICS: domain excess, u headroom), "
+        "worst over the forces, axis 0 = sample, axis 1 = quantity", shape="(S, 2)"))
+    uncertain_op_y_by_sample: np.ndarray | None = field(default=None, metadata=declared(
+        "mm", "desired displacement y*(f) at the force of each worst operating-point value, axis 0 = sample, "
+        "axis 1 = quantity", shape="(S, 2)"))
+    uncertain_op_worst: np.ndarray | None = field(default=None, metadata=declared(
+        "mm; fraction of the actuation range", "operating-point quantities, worst over the samples, axis 0 = "
+        "quantity (OP_METRICS), axis 1 = force (op_f_N)", shape="(2, n_f)"))
+    uncertain_op_drivers: np.ndarray | None = field(default=None, metadata=declared(
+        "-", "rank correlation of each parameter with each operating-point quantity's worst value, axis 0 = "
+        "quantity, axis 1 = parameter", shape="(2, P)"))
     worst_sample: int | None = field(default=None, metadata=declared(
         "-", "index of the worst-case plant sample (the worst of the least-margin uncertain check)"))
     timings_s: dict[str, float] = field(default_factory=dict, metadata=declared(
@@ -238,7 +289,8 @@ class VerificationSetup:
     """The plant, profile, filter, grids, loop settings and plant sample a certificate is checked on.
 
     Built from a spec by :meth:`from_spec`, so that the design and a later ``dea-ic verify`` check
-    the same things.
+    the same things.  ``f_range_N`` is the experiment's force range (the operating-point checks
+    run only when it is known).
     """
 
     plant: Plant
@@ -249,17 +301,24 @@ class VerificationSetup:
     settings: LoopSettings
     spec: Spec
     samples: PlantSample | None = None
+    f_range_N: tuple[float, float] | None = None
+
+    @property
+    def y_domain_mm(self) -> tuple[float, float]:
+        """Design domain [y_min, y_max] (the ends of the design grid)."""
+        return float(self.aug_grid.y_mm[0]), float(self.aug_grid.y_mm[-1])
 
     @classmethod
     def from_spec(cls, spec, plant: Plant, profile: Profile, shaping: ShapingFilter, y_grid_mm: np.ndarray,
-                  y_dense_mm: np.ndarray) -> VerificationSetup:
+                  y_dense_mm: np.ndarray, f_range_N: tuple[float, float] | None = None) -> VerificationSetup:
         box = box_from_spec(spec)
         samples = None
         if box is not None:
             u = spec.uncertainty
             samples = sample_box(box, u.samples, u.max_vertices, u.seed)
         return cls(plant, profile, shaping, build_augmented(plant, profile, shaping, y_grid_mm),
-                   build_augmented(plant, profile, shaping, y_dense_mm), LoopSettings.from_spec(spec), spec, samples)
+                   build_augmented(plant, profile, shaping, y_dense_mm), LoopSettings.from_spec(spec), spec, samples,
+                   None if f_range_N is None else (float(min(f_range_N)), float(max(f_range_N))))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -331,17 +390,6 @@ def continuous_loop(plant: Plant, profile: Profile, shaping: ShapingFilter, K: n
     A_cl, B_f, C_z, D_f = aug.closed_loop(np.asarray(K, dtype=float))
     poles = np.linalg.eigvals(A_cl)
     return poles, poles.real.max(axis=1), hinf_norm_batch(A_cl, B_f, C_z, D_f)
-
-
-def believed_displacement(truth: Plant, model: Plant, y_mm: np.ndarray, span_mm: tuple[float, float]):
-    """Where the nominal calibration puts a sampled plant: y_raw = Ce_model^-1(Ce_truth(y)) and the
-    gain d y_raw / d y = Ce'_truth(y) / Ce'_model(y_raw) (clamped to ``span_mm``)."""
-    ys = np.linspace(span_mm[0], span_mm[1], CAL_SCAN_POINTS)
-    c_model = model.Ce_nF(ys)
-    c_true = truth.Ce_nF(y_mm)
-    y_raw = np.interp(c_true, c_model, ys)
-    gain = truth.dCe_dy(y_mm) / model.dCe_dy(y_raw)
-    return y_raw, gain
 
 
 @dataclass(frozen=True)
@@ -419,14 +467,71 @@ def loop_checks(res: LoopResult, y_mm: np.ndarray, decay_limit: float, lam: floa
     return out
 
 
+@dataclass(frozen=True)
+class OperatingResult:
+    """Operating points of one plant and the per-force quantities checked (axis 0 = force)."""
+
+    points: OperatingPoints
+    u_margin_kV2: np.ndarray
+    domain_excess_mm: np.ndarray
+    u_headroom: np.ndarray
+
+
+def operating_metrics(setup: VerificationSetup, truth: Plant, y_mm: np.ndarray,
+                      u_noise_rms_kV2: np.ndarray) -> OperatingResult | None:
+    """The static operating points of ``truth`` (:mod:`.operating`) over the experiment's force range,
+    with the u margin from the rig loop's predicted u noise on ``y_mm`` (interpolated at the true
+    equilibrium); None when the force range is not known."""
+    if setup.f_range_N is None:
+        return None
+    st, dom = setup.settings, setup.y_domain_mm
+    ops = operating_points(truth, setup.plant, setup.profile, st, force_points(setup.f_range_N), dom)
+    # an unstable rig loop has no stationary noise: its own check fails; no margin here
+    noise = np.nan_to_num(np.asarray(u_noise_rms_kV2, dtype=float), nan=0.0, posinf=0.0)
+    y_at = np.where(np.isfinite(ops.y_rig_mm), ops.y_rig_mm, ops.y_star_mm)
+    margin = np.interp(np.nan_to_num(y_at, nan=dom[0]), y_mm, noise) * U_NOISE_SIGMAS
+    return OperatingResult(ops, margin, domain_excess(ops, dom),
+                           u_headroom(ops, margin / U_NOISE_SIGMAS, st.u_min_kV2, st.u_max_kV2, st.v_max_kV,
+                                      st.u_range_kV2))
+
+
+OP_LABELS = {"op_domain_mm": ("operating point: true equilibrium beyond the design domain (mm)", "<="),
+             "op_u_headroom": (f"operating point: headroom of the holding u beyond {U_NOISE_SIGMAS:g} noise RMS / "
+                               "actuation range", ">=")}
+"""Check name and relation of each operating-point quantity (limit 0 for both)."""
+
+
+def _op_worst(op: OperatingResult) -> list[tuple[float, float]]:
+    """(worst value, y* there) of each OP_METRICS quantity: the largest domain excess, the least headroom."""
+    out = []
+    for vals, sign in ((op.domain_excess_mm, 1.0), (op.u_headroom, -1.0)):
+        k = int(np.argmax(sign * vals))
+        out.append((float(vals[k]), float(op.points.y_star_mm[k])))
+    return out
+
+
+def operating_checks(op: OperatingResult | None, suffix: str = "") -> list[Check]:
+    """The two operating-point checks of one plant (none without a force range)."""
+    if op is None:
+        return []
+    out = []
+    for name, (v, w) in zip(OP_METRICS, _op_worst(op)):
+        text, rel = OP_LABELS[name]
+        ok = v <= 0.0 if rel == "<=" else v >= 0.0
+        out.append(Check(f"{text}{suffix}", v, rel, 0.0, bool(ok), w if np.isfinite(w) else None))
+    return out
+
+
 def plant_checks(setup: VerificationSetup, K: np.ndarray, truth: Plant, lam: float, decay_limit: float,
                  sensing_noise=None, y_mm: np.ndarray | None = None) -> list[Check]:
     """The loop certificate of ``K`` for one truth plant, the nominal plant ``setup.plant`` kept as
     the model of the calibration and the observer: the checks of the uncertainty section for a
     single plant (continuous spectral abscissa and H-inf norm, sampled-data decay and l2 gain,
-    self-sensed rig decay and noise), on the dense grid, one :class:`Check` each in the order of
-    :data:`UNCERTAIN_METRICS`.  Like the uncertainty section, this verifies one sampled plant; it
-    proves nothing between samples.
+    self-sensed rig decay and noise) on the dense grid, then the operating point over the
+    experiment's force range (true equilibrium in the domain, headroom of the holding u), one
+    :class:`Check` each in the order of :data:`PLANT_METRICS` (the operating-point checks only when
+    ``setup.f_range_N`` is known).  Like the uncertainty section, this verifies one sampled plant; it
+    proves nothing between samples, and the operating point is static.
 
     Parameters
     ----------
@@ -449,8 +554,15 @@ def plant_checks(setup: VerificationSetup, K: np.ndarray, truth: Plant, lam: flo
     checks = [Check("continuous closed-loop spectral abscissa (1/s)", v, "<", 0.0, bool(v < 0.0), w)]
     v, w = _worst(hinf, yd)
     checks.append(Check("continuous H-inf norm f -> z", v, "<=", lam, bool(v <= lam), w))
+    if sensing_noise is None:
+        from ..sensing.linear import measure_sensing_noise
+
+        spec = setup.spec
+        sensing_noise = measure_sensing_noise(setup.plant, np.linspace(yd.min(), yd.max(), SENSING_NOISE_POINTS),
+                                              spec.sensing, spec.rig, spec.simulation, spec.v_max_kV)
     res = loop_metrics(setup, K, yd, truth=truth, sensing_noise=sensing_noise, diagnostics=False)
-    return checks + loop_checks(res, yd, decay_limit, lam, setup.settings.u_range_kV2)
+    op = operating_metrics(setup, truth, yd, res.u_noise_rms)
+    return checks + loop_checks(res, yd, decay_limit, lam, setup.settings.u_range_kV2) + operating_checks(op)
 
 
 def _worst_norm_over_samples(systems: list, gamma: float, M: int) -> tuple[np.ndarray, np.ndarray]:
@@ -490,6 +602,7 @@ def _uncertain(setup: VerificationSetup, smp: PlantSample, K: np.ndarray, y: np.
     S, M, nm = smp.size, y.size, len(UNCERTAIN_METRICS)
     per = np.full((S, nm, M), np.nan)
     bias = np.zeros(S)
+    op_results: list[OperatingResult | None] = []
     cont_sys, samp_sys = [], []
     span = (max(0.02, y.min() - 2.0), y.max() + 2.0)
     for j in range(S):
@@ -508,6 +621,7 @@ def _uncertain(setup: VerificationSetup, smp: PlantSample, K: np.ndarray, y: np.
         ln = loop_noise(lr, noise.rms_at(y_m), setup.settings, stable=rr < 1.0, parts=False)
         per[j, 0], per[j, 2], per[j, 4], per[j, 5] = alpha, sd, rd, ln.u_rms_kV2 / u_range
         bias[j] = float(np.abs(y_m - y).max())
+        op_results.append(operating_metrics(setup, truth, y, ln.u_rms_kV2))
     per[:, 1], _ = _worst_norm_over_samples(cont_sys, lam, M)
     per[:, 3], _ = _worst_norm_over_samples(samp_sys, lam, M)
     per = np.where(np.isnan(per), np.inf, per)
@@ -530,8 +644,28 @@ def _uncertain(setup: VerificationSetup, smp: PlantSample, K: np.ndarray, y: np.
         checks.append(Check(f"{text}, worst of {S} plant samples", v, rel, lim, bool(ok), float(worst_y[j, i])))
         scale = abs(nominal_abscissa) if name == "spectral_abscissa" else abs(lim)
         margins.append((lim - v) / max(float(scale), 1e-300))
+    worst_of = [int(np.argmax(worst_by_sample[:, i])) for i in range(nm)]
+    op_arrays: dict = {}
+    ops_ok = [o for o in op_results if o is not None]
+    if ops_ok and len(ops_ok) == S:
+        opw = np.array([[v for v, _ in _op_worst(o)] for o in ops_ok])  # (S, 2)
+        opy = np.array([[w for _, w in _op_worst(o)] for o in ops_ok])
+        width = setup.y_domain_mm[1] - setup.y_domain_mm[0]
+        for i, name in enumerate(OP_METRICS):
+            text, rel = OP_LABELS[name]
+            j = int(np.argmax(opw[:, i])) if rel == "<=" else int(np.argmin(opw[:, i]))
+            v = float(opw[j, i])
+            ok = v <= 0.0 if rel == "<=" else v >= 0.0
+            checks.append(Check(f"{text}, worst of {S} plant samples", v, rel, 0.0, bool(ok),
+                                float(opy[j, i]) if np.isfinite(opy[j, i]) else None))
+            margins.append(-v / width if rel == "<=" else v)
+            worst_of.append(j)
+        op_arrays = dict(uncertain_op_worst_by_sample=opw, uncertain_op_y_by_sample=opy,
+                         uncertain_op_worst=np.stack([np.max([o.domain_excess_mm for o in ops_ok], axis=0),
+                                                      np.min([o.u_headroom for o in ops_ok], axis=0)]),
+                         uncertain_op_drivers=np.array([spearman(smp.values, opw[:, i]) for i in range(2)]))
     binding = int(np.argmin(margins))
-    worst = int(np.argmax(worst_by_sample[:, binding]))
+    worst = worst_of[binding]
     drivers = np.array([spearman(smp.values, worst_by_sample[:, i]) for i in range(nm)])
     j_rig = int(np.argmax(worst_by_sample[:, UNCERTAIN_METRICS.index("rig_decay")]))
     truth = plant_at(setup.plant, smp.box, smp.values[j_rig])
@@ -544,7 +678,7 @@ def _uncertain(setup: VerificationSetup, smp: PlantSample, K: np.ndarray, y: np.
                   uncertain_worst_by_sample=worst_by_sample,
                   uncertain_worst_y_by_sample=worst_y, uncertain_worst_dense=per.max(axis=0),
                   uncertain_drivers=drivers, uncertain_calibration_bias_mm=bias, worst_sample=worst,
-                  uncertain_rig_true_feedback_decay=rig_true)
+                  uncertain_rig_true_feedback_decay=rig_true, **op_arrays)
     return checks, arrays
 
 
@@ -584,7 +718,14 @@ def verify_design(setup: VerificationSetup, cert: Certificate, uncertainty: bool
                                   spec.sensing, spec.rig, spec.simulation, spec.v_max_kV)
     res = loop_metrics(setup, K, yd, sensing_noise=noise)
     checks += loop_checks(res, yd, decay_limit, lam, u_range)
+    op = operating_metrics(setup, setup.plant, yd, res.u_noise_rms)
+    checks += operating_checks(op)
     timings["loops"] = time.perf_counter() - t1
+    op_fields: dict = {}
+    if op is not None:
+        op_fields = dict(op_f_N=op.points.f_N, op_y_star_mm=op.points.y_star_mm, op_y_rig_mm=op.points.y_rig_mm,
+                         op_u_rig_kV2=op.points.u_rig_kV2, op_u_margin_kV2=op.u_margin_kV2,
+                         op_domain_excess_mm=op.domain_excess_mm, op_u_headroom=op.u_headroom)
 
     arrays: dict = {}
     if uncertainty and setup.samples is not None:
@@ -601,4 +742,5 @@ def verify_design(setup: VerificationSetup, cert: Certificate, uncertainty: bool
                         rig_true_feedback_decay_dense=res.rig_true_feedback_decay,
                         u_noise_rms_dense=res.u_noise_rms, sensing_error_rms_dense=res.sensing_error_rms,
                         sensing_noise_rms_dense=res.sensing_noise_rms, u_range_kV2=u_range, timings_s=timings,
+                        u_min_kV2=setup.settings.u_min_kV2, u_max_kV2=setup.settings.u_max_kV2, **op_fields,
                         **arrays)

@@ -580,13 +580,60 @@ def _check_limit(v: Verification, prefix: str) -> float | None:
     return next((c.limit for c in v.checks if c.name.startswith(prefix)), None)
 
 
+def _operating_point_panels(v: Verification, axs, worst: dict, style: FigureStyle) -> None:
+    """The static operating points over the force range against the desired displacement y*(f)
+    (nominal and, with uncertainty, the worst plant sample): panels g, h, i of the verification figure."""
+    L = style.label
+    titles = (("g", "Operating point: true equilibrium beyond the domain", "equilibrium beyond domain"),
+              ("h", "Operating point: headroom of the holding u", "headroom of u"),
+              ("i", "Operating point: holding u, nominal plant (rig)", "holding u"))
+    for ax, (letter, text, short) in zip(axs, titles):
+        _panel_title(ax, letter, text, style, short)
+    if v.op_y_star_mm is None or v.op_domain_excess_mm is None or v.op_u_headroom is None:
+        for ax in axs:
+            ax.text(0.5, 0.5, "no force range: not evaluated", ha="center", va="center", transform=ax.transAxes)
+        return
+    ys = v.op_y_star_mm
+    lw = style.lw(1.4)
+    ax = axs[0]
+    ax.plot(ys, _finite(v.op_domain_excess_mm), color="tab:blue", lw=lw, label=L("nominal plant", "nominal"))
+    lim = _check_limit(v, "operating point: true equilibrium")
+    ax.axhline(0.0 if lim is None else lim, color="tab:red", lw=style.lw(1.2), ls="--", label="limit")
+    if v.uncertain_op_worst is not None:
+        ax.plot(ys, _finite(v.uncertain_op_worst[0]), label=L("worst plant sample", "worst sample"), **worst)
+    ax.set_ylabel(_label("excess", units_of(Verification, "op_domain_excess_mm")))
+    ax = axs[1]
+    ax.plot(ys, _finite(v.op_u_headroom), color="tab:blue", lw=lw, label=L("nominal plant", "nominal"))
+    ax.axhline(0.0, color="tab:red", lw=style.lw(1.2), ls="--", label="limit")
+    if v.uncertain_op_worst is not None:
+        ax.plot(ys, _finite(v.uncertain_op_worst[1]), label=L("worst plant sample", "worst sample"), **worst)
+    ax.set_ylabel(L("headroom beyond the noise margin / range [-]", "headroom / range [-]"))
+    ax = axs[2]
+    if v.op_u_rig_kV2 is not None and v.op_u_margin_kV2 is not None:
+        ax.plot(ys, _finite(v.op_u_rig_kV2), color="tab:blue", lw=lw, label="holding u")
+        for lim_u, sign in ((v.u_min_kV2, 1.0), (v.u_max_kV2, -1.0)):
+            ax.axhline(lim_u, color="tab:red", lw=style.lw(1.2))
+            ax.plot(ys, lim_u + sign * v.op_u_margin_kV2, color="tab:red", lw=style.lw(0.9), ls="--")
+        ax.plot([], [], color="tab:red", lw=style.lw(1.2), label=L("actuation range", "range"))
+        ax.plot([], [], color="tab:red", lw=style.lw(0.9), ls="--",
+                label=L("range less the noise margin", "less noise margin"))
+    ax.set_ylabel(_label("u", units_of(Verification, "op_u_rig_kV2")))
+
+
 def _verification_figure(d: Design, v: Verification, spec_name: str, path: Path, style: FigureStyle) -> Path:
     yd = v.y_dense_mm
     L = style.label
     ylab = _label(L("displacement y", "y"), units_of(Verification, "y_dense_mm"))
-    fig = _figure(style, (17, 8.5), 6.6, 9.0)
-    axs = fig.subplots(6, 1, sharex=True) if style.single else fig.subplots(2, 3)
-    ax_lmi, ax_l2, ax_decay, ax_poles, ax_noise, ax_sense = axs.ravel()
+    fig = _figure(style, (17, 12.5), 9.9, 13.5)
+    if style.single:  # the loop panels share y, the operating-point panels y*(f)
+        axs = fig.subplots(9, 1)
+        for a in axs[1:6]:
+            a.sharex(axs[0])
+        for a in axs[7:]:
+            a.sharex(axs[6])
+    else:
+        axs = fig.subplots(3, 3)
+    ax_lmi, ax_l2, ax_decay, ax_poles, ax_noise, ax_sense, *ax_op = axs.ravel()
     verdict = "passed" if v.passed else "FAILED"
     if not style.paper:
         extra = f"; verification {verdict}"
@@ -685,9 +732,14 @@ def _verification_figure(d: Design, v: Verification, spec_name: str, path: Path,
         ax.set_ylim(bottom=0.0)
     _panel_title(ax, "f", "Self-sensing: noise and loop error", style, "self-sensing")
     ax.set_ylabel("RMS [µm]")
+    _operating_point_panels(v, ax_op, worst, style)
+    op_label = _label(L("desired displacement y*(f)", "y*"), units_of(Verification, "op_y_star_mm"))
     for ax in axs.ravel():
         ax.grid(alpha=0.3)
-        if not style.single or ax is ax_sense:
+        if ax in ax_op:
+            if not style.single or ax is ax_op[-1]:
+                ax.set_xlabel(op_label)
+        elif not style.single or ax is ax_sense:
             ax.set_xlabel(ylab)
         if ax is ax_poles:
             continue

@@ -64,7 +64,12 @@ def weight_matrix(spec: Spec, n_m: int) -> np.ndarray:
 def probe_headroom_kV(spec: Spec) -> float:
     """Amplitude V_p of the self-sensing probe in kV, at most half of v_max (the spec allows no
     more): the rig's actuation voltage stays in [V_p, v_max - V_p]."""
-    return min(spec.sensing.probe_amplitude_V * 1e-3, 0.5 * spec.v_max_kV)
+    return probe_headroom(spec.sensing.probe_amplitude_V, spec.v_max_kV)
+
+
+def probe_headroom(probe_amplitude_V: float, v_max_kV: float) -> float:
+    """:func:`probe_headroom_kV` from the two numbers (kV)."""
+    return min(probe_amplitude_V * 1e-3, 0.5 * v_max_kV)
 
 
 def static_scan_mm(spec: Spec) -> tuple[float, float]:

@@ -16,6 +16,7 @@ import numpy as np
 from scipy import linalg, optimize
 
 from ..errors import SpecError
+from ..model.build import probe_headroom
 from ..model.plant import Plant
 from ..model.profiles import Profile
 from ..model.shaping import ShapingFilter
@@ -178,6 +179,14 @@ def profile_zoh(profile: Profile, Tc_s: float) -> tuple[np.ndarray, np.ndarray, 
     return np.ascontiguousarray(E[:2, :2]), np.ascontiguousarray(E[:2, 2]), np.ascontiguousarray(E[:2, 3])
 
 
+def actuation_limits(v_max_kV: float, probe_amplitude_V: float, rig_mode: bool) -> tuple[float, float]:
+    """[u_min, u_max] (kV^2) the controller clamps u to: [0, v_max^2] in ideal mode; in rig mode
+    [V_p^2, (v_max - V_p)^2], the actuation voltage keeping the probe amplitude V_p (at most
+    v_max / 2) from both limits so that the probe is never clipped."""
+    V_h = probe_headroom(probe_amplitude_V, v_max_kV) if rig_mode else 0.0
+    return V_h**2, (v_max_kV - V_h) ** 2
+
+
 def _force_range(force: ForceReference, n_steps: int, T_s: float) -> tuple[float, float, float]:
     """(f(0), min, max) of the reference over the run's samples, scanned in pieces; raises
     SpecError if it is not finite anywhere."""
@@ -281,8 +290,7 @@ def build_setup(plant: Plant, profile: Profile, shaping: ShapingFilter, K, v_max
     f0, f_lo, f_hi = _force_range(f_ref, n_steps, T)
 
     # -- limits ------------------------------------------------------------------------------------
-    V_h = min(sensing.probe_amplitude_V * 1e-3, 0.5 * v_max_kV) if rig_mode else 0.0
-    u_lo, u_hi = V_h**2, (v_max_kV - V_h) ** 2
+    u_lo, u_hi = actuation_limits(v_max_kV, sensing.probe_amplitude_V, rig_mode)
 
     # -- initial state: on the desired profile at f(0), relaxed, at the holding voltage -------------
     y0 = float(sim.y_init_mm) if sim.y_init_mm is not None else _initial_y(profile, f0, ylo, yhi)

@@ -37,8 +37,10 @@ METRIC_COLUMNS = ("rms_e_i_mm", "peak_e_i_mm", "settling_max_s", "unsettled_step
 """Per-run metrics of the table (:class:`~dea_ic_cli.sim.trace.Metrics` flattened: the worst settling
 time over the force steps, inf if one never settled; how many never settled; simulated and wall time)."""
 
-CERT_METRICS = ("spectral_abscissa", "hinf", "sampled_decay", "sampled_hinf", "rig_decay", "u_noise_fraction")
-"""The loop-certificate values per Monte-Carlo sample (``design.verify.UNCERTAIN_METRICS``)."""
+CERT_METRICS = ("spectral_abscissa", "hinf", "sampled_decay", "sampled_hinf", "rig_decay", "u_noise_fraction",
+                "op_domain_mm", "op_u_headroom")
+"""The loop-certificate values per Monte-Carlo sample, in the order of the checks of
+``design.verify.plant_checks`` (``design.verify.PLANT_METRICS``)."""
 
 
 class NullSink:
@@ -161,13 +163,15 @@ class _Nominal:
 def _nominal(spec_text: str, spec_path: str) -> _Nominal:
     from ..design.synthesis import grids, model_from_spec
     from ..design.verify import VerificationSetup
+    from ..model.build import force_range
     from ..spec import parse_spec
 
     loaded = parse_spec(spec_text, Path(spec_path) if spec_path else None)
     plant, profile, shaping = model_from_spec(loaded)
     y, yd = grids(loaded.spec)
+    f_range = force_range(loaded.spec, _base_dir(spec_path))
     return _Nominal(loaded, plant, profile, shaping,
-                    VerificationSetup.from_spec(loaded.spec, plant, profile, shaping, y, yd))
+                    VerificationSetup.from_spec(loaded.spec, plant, profile, shaping, y, yd, f_range))
 
 
 @lru_cache(maxsize=32)

@@ -1,0 +1,210 @@
+"""The operating point of the loop that runs: where the true actuator settles, and the u that holds it.
+
+The frozen-point checks (continuous, sampled-data, self-sensed rig) ask whether the loop is
+stable and small-gain *at* a displacement.  They do not ask *which* displacement the loop settles
+to.  With a truth plant different from the design's model, the controller and the true actuator
+disagree about that: the self-sensing reads the truth's capacitance through the model's
+calibration curve, and the observer runs the model's mechanics.  The integral action of (12)
+drives the *estimate* onto the desired static curve, y_hat = y*(f) (11), and the true actuator
+settles wherever that estimate is produced -- possibly outside the design domain, or where the
+holding u lies outside the range the amplifier can give.  This module computes that static
+operating point from the same equations the emulation runs (:mod:`dea_ic_cli.sim.stages`), for the
+force range of the experiment.
+
+Static equilibrium at a constant force f (f_dea = f_meas = f_ref once the force loop's integral has
+settled; noise averages out):
+
+1. controller: e_i = 0 (11), so y_hat = y*(f), the desired static displacement (2), (9), (10)
+   (:func:`~dea_ic_cli.model.statics.desired_displacement`);
+2. truth: x2 = 0, x3 relaxed, so f_eq,truth(y, u) = f, i.e. u = (f - f_eq,truth(y, 0)) / beta_truth(y)
+   (:meth:`~dea_ic_cli.model.plant.Plant.f_eq`, linear in u = v^2);
+3. self-sensing: the RLS estimate settles on the truth's Ce(y); the model's calibration inverse maps
+   it to y_raw = Ce_model^-1(Ce_truth(y)) (:func:`believed_displacement`);
+4. estimator, the fixed point of the kernel's update (:func:`~dea_ic_cli.sim.stages.sensing_tick`):
+
+   - observer (forward Euler at T on the *model* plant): y_o+ = y_o + T (v_o + l1 e) gives
+     v_o = -l1 e with e = y_raw - y_o; x3_o+ = x3_o + T (h + a33 x3_o) relaxes x3_o; then
+     v_o+ = v_o + T (g + a22 v_o + a23 x3_o + b21 u - acc f + l2 e) = v_o gives
+
+         acc_m (f_eq,model(y_hat, u) - f) + (l2 - a22,model(y_hat) l1) (y_raw - y_hat) = 0;
+
+     the observer's estimate y_hat sits off y_raw by however much the model's static force at
+     y_hat misses f with the truth's holding u;
+   - low-pass + filtered derivative: unit static gain, y_hat = y_raw.
+
+Eliminating u with 2. leaves one scalar equation in the true y, solved on a scan of y (the root
+nearest the desired y_hat; with the model as the truth it is y = y_hat exactly).  In the ideal mode
+the controller reads the true y: y = y*(f) and u follows from 2.
+
+Measured against the emulation's rig mode at constant forces (fig8a, nominal and four truths with
+C10 and xi off by up to 5 %), the predicted true y agrees with the emulated mean to about 2 um while
+the calibration and observer shift it by up to 0.26 mm (``tests/test_operating_point.py``).  The
+static bias that :func:`~dea_ic_cli.sensing.linear.measure_sensing_noise` reports for its synthetic
+record (about -20 um on fig8a) is not added: it does not appear in the emulation's steady state.
+
+This is a *static* analysis: it says where the loop settles for a constant force, not that the
+transient between forces stays inside the domain or the range (the frozen-point checks bound the
+local dynamics, not the path).  It is a necessary condition, not a proof.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..model.plant import Plant
+from ..model.profiles import Profile
+from ..model.statics import desired_displacement
+from .loop import LoopSettings
+
+CAL_SCAN_POINTS = 4001
+"""Resolution of the nominal calibration curve inverted to find the believed y_raw of a sampled plant."""
+
+OP_FORCE_POINTS = 41
+"""Forces at which the operating point is computed, evenly spread over the experiment's force range
+(ends included); the operating point moves smoothly with f, so 40 intervals resolve it."""
+
+OP_SCAN_STEP_MM = 0.002
+"""Step of the scan of the true y that brackets the operating point (then refined by linear
+interpolation of the residual: the error is far below a micrometre)."""
+
+OP_SCAN_WIDEN_MM = 2.0
+"""The scan of the true y covers the design domain widened by this on both sides (down to
+``OP_SCAN_MIN_MM``): an operating point farther out is reported as 'none found' (infinite excess)."""
+
+OP_SCAN_MIN_MM = 0.02
+"""Smallest y scanned (the physical plant's secant forms are singular at y = 0)."""
+
+U_NOISE_SIGMAS = 3.0
+"""Headroom the holding u must keep from each limit of the actuation range, in RMS of the u noise
+the rig loop predicts at the operating point: three standard deviations, so that the noise alone
+drives u into a limit less than 0.3 % of the time (the reasoning of ``NOISE_U_RMS_MAX_FRACTION``)."""
+
+OP_METRICS = ("op_domain_mm", "op_u_headroom")
+"""Operating-point quantities of the certificate, per plant: the largest excess of the true
+equilibrium beyond the design domain (mm, <= 0 required) and the smallest headroom of the holding u
+beyond its noise margin, as a fraction of the actuation range (>= 0 required)."""
+
+
+def believed_displacement(truth: Plant, model: Plant, y_mm: np.ndarray, span_mm: tuple[float, float]):
+    """Where the nominal calibration puts a sampled plant: y_raw = Ce_model^-1(Ce_truth(y)) and the
+    gain d y_raw / d y = Ce'_truth(y) / Ce'_model(y_raw) (clamped to ``span_mm``)."""
+    ys = np.linspace(span_mm[0], span_mm[1], CAL_SCAN_POINTS)
+    c_model = model.Ce_nF(ys)
+    c_true = truth.Ce_nF(y_mm)
+    y_raw = np.interp(c_true, c_model, ys)
+    gain = truth.dCe_dy(y_mm) / model.dCe_dy(y_raw)
+    return y_raw, gain
+
+
+def _holding_u(plant: Plant, y_mm: np.ndarray, f_N: np.ndarray) -> np.ndarray:
+    """u = v^2 that holds ``plant`` at y under f: f_eq(y, 0) + beta(y) u = f ((1), relaxed)."""
+    return (f_N - plant.f_eq(y_mm, 0.0)) / plant.beta_N_per_kV2(y_mm)
+
+
+@dataclass(frozen=True)
+class OperatingPoints:
+    """Static operating points over the force range (axis 0 = force).
+
+    Attributes
+    ----------
+    f_N : (n_f,)
+        Constant forces on the DEA.
+    y_star_mm : (n_f,)
+        Desired displacement y*(f), where the controller puts its estimate.
+    y_rig_mm : (n_f,)
+        True displacement the self-sensed rig loop settles to (NaN: none found in the scan).
+    u_rig_kV2 : (n_f,)
+        u that holds the truth there (NaN where y_rig is NaN).
+    u_ideal_kV2 : (n_f,)
+        u that holds the truth at y*(f) (ideal mode: the controller reads the true y).
+    """
+
+    f_N: np.ndarray
+    y_star_mm: np.ndarray
+    y_rig_mm: np.ndarray
+    u_rig_kV2: np.ndarray
+    u_ideal_kV2: np.ndarray
+
+
+def force_points(f_range_N: tuple[float, float], n: int = OP_FORCE_POINTS) -> np.ndarray:
+    """The forces at which the operating point is computed (``n`` evenly spaced, ends included)."""
+    lo, hi = float(min(f_range_N)), float(max(f_range_N))
+    return np.linspace(lo, hi, n) if hi > lo else np.array([lo])
+
+
+def operating_points(truth: Plant, model: Plant, profile: Profile, settings: LoopSettings, f_N: np.ndarray,
+                     y_domain_mm: tuple[float, float]) -> OperatingPoints:
+    """The static operating points of the module notes at the forces ``f_N``.
+
+    Parameters
+    ----------
+    truth : Plant
+        The plant the loop acts on.
+    model : Plant
+        The plant of the calibration curve and the observer (the design's nominal plant).
+    profile : Profile
+    settings : LoopSettings
+        Estimator kind and observer gains (as the emulation uses them).
+    f_N : (n_f,)
+    y_domain_mm : (y_min, y_max)
+        Design domain (sets the scan: widened by ``OP_SCAN_WIDEN_MM``).
+    """
+    f = np.atleast_1d(np.asarray(f_N, dtype=float))
+    lo = max(OP_SCAN_MIN_MM, y_domain_mm[0] - OP_SCAN_WIDEN_MM)
+    hi = y_domain_mm[1] + OP_SCAN_WIDEN_MM
+    y_star = desired_displacement(profile, f, (lo, hi))  # (2), (9), (10): e_i = 0 (11)
+    y_hat = np.where(np.isfinite(y_star), y_star, y_domain_mm[0])
+    u_ideal = np.where(np.isfinite(y_star), _holding_u(truth, y_hat, f), np.nan)
+
+    ys = np.arange(lo, hi + 0.5 * OP_SCAN_STEP_MM, OP_SCAN_STEP_MM)
+    y_raw, _ = believed_displacement(truth, model, ys, (lo, hi))
+    u = _holding_u(truth, ys[None, :], f[:, None])  # (n_f, n_y)
+    if settings.velocity_estimator == "observer":
+        l1, l2 = settings.observer_gains
+        acc = model.acc_mm_per_s2_per_N
+        miss = model.f_eq(y_hat, 0.0)[:, None] + model.beta_N_per_kV2(y_hat)[:, None] * u - f[:, None]
+        res = acc * miss + (l2 - model.a22(y_hat) * l1)[:, None] * (y_raw[None, :] - y_hat[:, None])
+    else:  # low-pass and filtered derivative: unit static gain
+        res = np.broadcast_to(y_raw[None, :] - y_hat[:, None], u.shape)
+    y_rig = np.full(f.shape, np.nan)
+    for j in range(f.size):
+        if not np.isfinite(y_star[j]):
+            continue
+        r = res[j]
+        k = np.flatnonzero((np.sign(r[:-1]) * np.sign(r[1:]) <= 0) & (r[:-1] != r[1:]))
+        if k.size == 0:
+            continue
+        roots = ys[k] - r[k] * (ys[k + 1] - ys[k]) / (r[k + 1] - r[k])
+        y_rig[j] = roots[np.argmin(np.abs(roots - y_hat[j]))]
+    ok = np.isfinite(y_rig)
+    u_rig = np.full(f.shape, np.nan)
+    u_rig[ok] = _holding_u(truth, y_rig[ok], f[ok])
+    return OperatingPoints(f, y_star, y_rig, u_rig, u_ideal)
+
+
+def domain_excess(ops: OperatingPoints, y_domain_mm: tuple[float, float]) -> np.ndarray:
+    """Per force, how far the true equilibria (rig and ideal) lie beyond the design domain, mm
+    (negative: inside, by that much; +inf where no equilibrium was found)."""
+    lo, hi = y_domain_mm
+
+    def excess(y):
+        return np.where(np.isfinite(y), np.maximum(lo - y, y - hi), np.inf)
+    return np.maximum(excess(ops.y_rig_mm), excess(ops.y_star_mm))
+
+
+def u_headroom(ops: OperatingPoints, u_noise_rms_kV2: np.ndarray, u_min_kV2: float, u_max_kV2: float,
+               v_max_kV: float, u_range_kV2: float) -> np.ndarray:
+    """Per force, the smallest headroom of the holding u from the limits, beyond ``U_NOISE_SIGMAS``
+    RMS of its noise, as a fraction of the actuation range (negative: short of it; -inf where no
+    equilibrium was found).
+
+    The rig loop's u must stay in [u_min + 3 sigma, u_max - 3 sigma] (the rig's range keeps the
+    probe's headroom); the ideal mode's in [0, v_max^2] (no measurement noise there).
+    """
+    m = U_NOISE_SIGMAS * np.asarray(u_noise_rms_kV2, dtype=float)
+    rig = np.minimum(ops.u_rig_kV2 - u_min_kV2 - m, u_max_kV2 - m - ops.u_rig_kV2)
+    ideal = np.minimum(ops.u_ideal_kV2, v_max_kV**2 - ops.u_ideal_kV2)
+    h = np.minimum(np.where(np.isfinite(rig), rig, -np.inf), np.where(np.isfinite(ideal), ideal, -np.inf))
+    return h / u_range_kV2

@@ -1,0 +1,190 @@
+"""The operating-point check of the loop certificate (design/operating.py, verify.operating_checks).
+
+Oracles: the nominal plant settles exactly on the desired point; with the derivative estimator the
+loop settles where the calibration reads the desired point (closed form through the Ce curve); with
+the observer the prediction is checked against the emulation's rig mode at constant force; a truth
+whose calibration bias moves the equilibrium out of the domain -- verified by the frozen-point checks,
+aborted by the emulation -- fails the new check.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from scipy.optimize import brentq
+
+from dea_ic_cli.design.loop import LoopSettings
+from dea_ic_cli.design.operating import OP_METRICS, OP_SCAN_STEP_MM, force_points, operating_points
+from dea_ic_cli.design.synthesis import design_from_spec, grids, model_from_spec
+from dea_ic_cli.design.verify import PLANT_METRICS, VerificationSetup, plant_checks
+from dea_ic_cli.model.build import force_range, plant_from_spec
+from dea_ic_cli.model.uncertainty import ScaledPlant
+from dea_ic_cli.sim.runner import run_in_memory
+from dea_ic_cli.sim.setup import build_setup
+from dea_ic_cli.spec import load_spec, override_text, parse_spec
+from dea_ic_cli.studies.tasks import CERT_METRICS
+
+SPECS = Path(__file__).resolve().parents[1] / "specs"
+
+ROOT_TOL_MM = 1e-4
+"""Root of the residual by linear interpolation on a 2 um scan of a smooth function: the error is
+of order (step)^2 x curvature, far below 0.1 um; 0.1 um leaves room for the calibration inverse's
+own 4001-point interpolation."""
+
+EMULATION_TOL_MM = 0.015
+"""Predicted static y against the emulated mean over the last second at constant force: measured
+agreement 2 um with the default 50 Hz observer and 10 um with a 10 Hz one (whose static offset is
+25 times larger, so small model errors weigh more); 15 um stays below the 36 um the observer term
+contributes at 10 Hz and the 0.1-0.26 mm the calibration bias moves y."""
+
+
+@lru_cache(maxsize=1)
+def _fig8a():
+    loaded = load_spec(SPECS / "fig8a.yaml")
+    plant, profile, shaping = model_from_spec(loaded)
+    y, yd = grids(loaded.spec)
+    setup = VerificationSetup.from_spec(loaded.spec, plant, profile, shaping, y, yd,
+                                        force_range(loaded.spec))
+    d = design_from_spec(loaded)
+    assert d.designed
+    return loaded, setup, np.asarray(d.K), d
+
+
+def _truth(loaded, **overrides):
+    """The spec with overrides and its plant (what a Monte-Carlo draw builds)."""
+    tl = parse_spec(override_text(loaded.text, overrides), loaded.path)
+    return tl, plant_from_spec(tl.spec.plant)
+
+
+def test_the_nominal_plant_settles_on_the_desired_point():
+    loaded, setup, _, _ = _fig8a()
+    f = force_points(setup.f_range_N)
+    ops = operating_points(setup.plant, setup.plant, setup.profile, setup.settings, f, setup.y_domain_mm)
+    y_star = setup.profile.y0_star_mm - f / setup.profile.k_star_N_per_mm  # (2)
+    np.testing.assert_allclose(ops.y_star_mm, y_star, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ops.y_rig_mm, y_star, rtol=0, atol=ROOT_TOL_MM)
+    # u of the static curve (1): f_eq(y*, sqrt(u)) = f
+    np.testing.assert_allclose(setup.plant.f_eq(ops.y_rig_mm, np.sqrt(ops.u_rig_kV2)), f, rtol=1e-9, atol=0)
+    np.testing.assert_allclose(ops.u_ideal_kV2, ops.u_rig_kV2, rtol=1e-3)
+
+
+def test_with_the_derivative_estimator_the_loop_settles_where_the_calibration_reads_the_desired_point():
+    """A truth whose Ce is 10 % above the model's (only Ce: the mechanics are the model's).  The
+    low-pass estimator has unit static gain, so y_raw = Ce_model^-1(1.1 Ce_model(y)) = y*: the true
+    y solves Ce_model(y) = Ce_model(y*) / 1.1, found here by an independent root search."""
+    loaded = load_spec(SPECS / "identified.yaml")
+    model = plant_from_spec(loaded.spec.plant)
+    truth = ScaledPlant(model, (("Ce_nF", 1.1),), model.m_g)
+    profile = model_from_spec(loaded)[1]
+    tl, _ = _truth(loaded, **{"sensing.velocity_estimator": "derivative"})
+    st = LoopSettings.from_spec(tl.spec)
+    f = np.array([0.015, 0.026, 0.04])
+    ops = operating_points(truth, model, profile, st, f, (1.6, 3.2))
+    for j in range(f.size):
+        c = float(model.Ce_nF(np.array([ops.y_star_mm[j]]))[0]) / 1.1
+        y_true = brentq(lambda y, c=c: float(model.Ce_nF(np.array([y]))[0]) - c, 0.05, ops.y_star_mm[j])
+        assert ops.y_rig_mm[j] == pytest.approx(y_true, abs=ROOT_TOL_MM)
+        assert ops.y_star_mm[j] - ops.y_rig_mm[j] > 0.3  # the bias is large: ~0.4 mm
+    # with the observer the model's static force at y_hat also enters: another, nearby point
+    ops_o = operating_points(truth, model, profile, LoopSettings.from_spec(loaded.spec), f, (1.6, 3.2))
+    assert np.all(np.abs(ops_o.y_rig_mm - ops.y_rig_mm) > 10 * OP_SCAN_STEP_MM)
+
+
+@pytest.mark.parametrize("C10, xi, f, observer_hz", [(0.17, 0.70, 0.015, 50.0), (0.1622, 0.7111, 0.015, 50.0),
+                                                     (0.175, 0.68, 0.02, 50.0), (0.175, 0.68, 0.02, 10.0)])
+def test_the_observer_operating_point_matches_the_emulation(C10, xi, f, observer_hz):
+    """The rig emulation (truth integrated, nominal calibration and observer) at a constant force:
+    its mean y over the last second against the predicted static y.  With the 10 Hz observer its
+    static offset alone moves y by 36 um (against the unit-gain estimator's point)."""
+    loaded, setup, K, _ = _fig8a()
+    tl, truth = _truth(loaded, **{"plant.reference.C10_MPa": C10, "plant.reference.xi": xi,
+                                  "simulation.duration_s": 3.0, "force.kind": "steps", "force.points": [[0.0, f]],
+                                  "sensing.observer_hz": observer_hz})
+    st = LoopSettings.from_spec(tl.spec)
+    ops = operating_points(truth, setup.plant, setup.profile, st, np.array([f]), setup.y_domain_mm)
+    ts = tl.spec
+    rs = build_setup(truth, setup.profile, setup.shaping, K, ts.v_max_kV, ts.force, ts.simulation, ts.sensing, ts.rig,
+                     "rig", setup.y_domain_mm, model=setup.plant)
+    tr, res = run_in_memory(rs)
+    assert res.status == "completed"
+    last = tr.time_s > 2.0
+    assert float(tr.signals["y"][last].mean()) == pytest.approx(float(ops.y_rig_mm[0]), abs=EMULATION_TOL_MM)
+    assert float(tr.signals["u"][last].mean()) == pytest.approx(float(ops.u_rig_kV2[0]), rel=0.03)
+
+
+def test_plant_checks_catch_a_calibration_bias_that_the_frozen_points_miss():
+    """fig8a on a truth with C10 -4.6 % and xi +1.6 %: every frozen-point check of the loop certificate
+    passes, but the self-sensed loop's equilibrium at the low-force end needs u below the range, and
+    the emulation of the spec's force leaves the domain.  The nominal plant passes everything."""
+    loaded, setup, K, d = _fig8a()
+    lam, decay = d.lam, d.verification.decay_limit_per_s
+    nominal = plant_checks(setup, K, setup.plant, lam, decay)
+    assert [c.passed for c in nominal] == [True] * len(PLANT_METRICS)
+    assert PLANT_METRICS == CERT_METRICS  # the study's columns follow the checks
+    tl, truth = _truth(loaded, **{"plant.reference.C10_MPa": 0.1622, "plant.reference.xi": 0.7111,
+                                  "simulation.duration_s": 2.0})
+    checks = plant_checks(setup, K, truth, lam, decay)
+    by = dict(zip(PLANT_METRICS, checks))
+    assert all(by[m].passed for m in PLANT_METRICS if m not in OP_METRICS)
+    assert not by["op_u_headroom"].passed and by["op_u_headroom"].value < 0
+    assert by["op_u_headroom"].where_y_mm == pytest.approx(2.515, abs=0.01)  # f = 0.005 N, y* = 2.9 - f / k*
+    ts = tl.spec
+    rs = build_setup(truth, setup.profile, setup.shaping, K, ts.v_max_kV, ts.force, ts.simulation, ts.sensing, ts.rig,
+                     "rig", setup.y_domain_mm, model=setup.plant)
+    assert run_in_memory(rs)[1].status == "left_domain"
+
+
+def test_a_force_range_outside_the_achievable_region_fails_the_nominal_design():
+    """k* = 0.2 N/mm from y0* = 2.9 mm under the default 0.006-0.026 N: at the low end the desired
+    point needs u < 0 (the 0 V static curve already carries more than the force)."""
+    data = yaml.safe_load((SPECS / "fig8c.yaml").read_text())
+    data.pop("force")
+    data["design"]["grid_points"] = 12
+    d = design_from_spec(parse_spec(yaml.safe_dump(data)))
+    assert d.status == "verification_failed"
+    c = next(c for c in d.verification.checks if c.name.startswith("operating point: headroom"))
+    assert not c.passed and c.value < 0
+    assert d.verification.op_u_rig_kV2[0] < 0  # the lowest force of the range
+    assert "noise margin to the actuation range" in d.advice
+    # the same profile under its own force range (fig8c's) passes
+    ok = dict(data, force=yaml.safe_load((SPECS / "fig8c.yaml").read_text())["force"])
+    assert design_from_spec(parse_spec(yaml.safe_dump(ok))).designed
+
+
+def test_the_uncertainty_section_finds_the_capacitance_scale_that_moves_the_equilibrium():
+    """Identified plant, Ce scaled by +-12 %: the vertices read y some 0.5 mm off, and the true
+    equilibria leave the 1.6-3.2 mm domain; the worst case and its driver is the Ce scale."""
+    data = yaml.safe_load((SPECS / "identified.yaml").read_text())
+    data["design"]["grid_points"] = 20
+    data["uncertainty"] = {"identified_scale": {"Ce_nF": "12%", "b21": "2%"}, "samples": 2, "seed": 3}
+    d = design_from_spec(parse_spec(yaml.safe_dump(data)))
+    v = d.verification
+    assert d.status == "verification_failed"
+    dom = next(c for c in v.checks if c.name.startswith("operating point: true equilibrium") and "worst of" in c.name)
+    assert not dom.passed and dom.value > 0
+    assert all(c.passed for c in v.checks if "plant samples" not in c.name)  # the nominal design holds
+    i = OP_METRICS.index("op_domain_mm")
+    corr = dict(zip(v.uncertain_parameter_names, v.uncertain_op_drivers[i]))
+    assert abs(corr["scale:Ce_nF"]) > abs(corr["scale:b21"])
+    assert v.uncertain_op_worst.shape == (2, v.op_f_N.size)
+    assert "settles outside the design domain" in d.advice
+
+
+def test_operating_arrays_round_trip_through_design_h5(tmp_path):
+    from dea_ic_cli.identity import spec_identity
+    from dea_ic_cli.io.hdf5 import read_design, write_design
+
+    loaded, _, _, d = _fig8a()
+    f = tmp_path / "design.h5"
+    write_design(f, loaded, spec_identity(loaded), d)
+    v = read_design(f).design.verification
+    for name in ("op_f_N", "op_y_star_mm", "op_y_rig_mm", "op_u_rig_kV2", "op_u_margin_kV2", "op_domain_excess_mm",
+                 "op_u_headroom"):
+        np.testing.assert_array_equal(getattr(v, name), getattr(d.verification, name))
+    assert v.u_min_kV2 == d.verification.u_min_kV2 and v.checks == d.verification.checks
+    assert dataclasses.asdict(v.checks[-1])["relation"] == ">="
