@@ -598,6 +598,10 @@ def _run_study(out: Output, plan, scheduler: str | None, workers: int | None) ->
             out.line(f"        certificate passes: {a['certificate_passes_run_completes']} completed, "
                      f"{a['certificate_passes_run_fails']} failed; certificate fails: "
                      f"{a['certificate_fails_run_completes']} completed, {a['certificate_fails_run_fails']} failed")
+            o = m.get("completed_outside_domain")
+            if o is not None:
+                out.line(f"        completed but left the design domain after the warm-up: {o['certificate_passes']} "
+                         f"where the certificate passes, {o['certificate_fails']} where it fails")
     out.lines(f"  {out.path(p)}" for p in res.paths)
     if res.errors:
         raise StudyFailed(f"{res.errors} run(s) could not run (outcome 'error'; reasons in "

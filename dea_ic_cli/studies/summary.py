@@ -217,12 +217,18 @@ def summarise(cols: dict[str, list], params: list[str], kind: str, study: dict[s
         if kind == "montecarlo":
             cert = np.array(cols["cert_passed"], dtype=object)[sel]
             run_ok = ~failed
+            # completed, but y left the design domain after the warm-up (inside the stop tolerance)
+            outside = run_ok & np.array([v is False or v == 0 for v in np.array(cols["in_domain"], dtype=object)[sel]])
             m["certificate_vs_emulation"] = {
                 "certificate_passes_run_completes": int(sum((c is True) and r for c, r in zip(cert, run_ok))),
                 "certificate_passes_run_fails": int(sum((c is True) and not r for c, r in zip(cert, run_ok))),
                 "certificate_fails_run_completes": int(sum((c is False) and r for c, r in zip(cert, run_ok))),
                 "certificate_fails_run_fails": int(sum((c is False) and not r for c, r in zip(cert, run_ok))),
                 "certificate_not_evaluated": int(sum(c is None for c in cert)),
+            }
+            m["completed_outside_domain"] = {  # a subset of the completed runs above
+                "certificate_passes": int(sum((c is True) and o for c, o in zip(cert, outside))),
+                "certificate_fails": int(sum((c is False) and o for c, o in zip(cert, outside))),
             }
             agree = m["certificate_vs_emulation"]
             judged = n - agree["certificate_not_evaluated"]
@@ -285,7 +291,10 @@ def summary_markdown(summary: dict[str, Any], kind: str) -> str:
                       f"| passes | {a['certificate_passes_run_completes']} | {a['certificate_passes_run_fails']} |",
                       f"| fails | {a['certificate_fails_run_completes']} | {a['certificate_fails_run_fails']} |",
                       "", f"Certificate and emulation agree on {_g(m['certificate_agreement_share'], '.1%')} of the "
-                          f"runs judged ({a['certificate_not_evaluated']} without a certificate)."]
+                          f"runs judged ({a['certificate_not_evaluated']} without a certificate).",
+                      "", f"Completed runs whose y left the design domain after the warm-up (inside the emulation's "
+                          f"stop tolerance): {m['completed_outside_domain']['certificate_passes']} where the "
+                          f"certificate passes, {m['completed_outside_domain']['certificate_fails']} where it fails."]
         else:
             lines += ["", f"Designs failed: {m['designs_failed']}"]
             if m["best_by_rms_e_i"]:
