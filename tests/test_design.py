@@ -55,11 +55,17 @@ def test_hinf_norm_matches_a_frequency_sweep(plant):
 
 SPECS = {
     "linear soft": "profile: {k_star_N_per_mm: 0.013}",
-    "linear stiff": "profile: {k_star_N_per_mm: 0.2}",
-    "softening": "profile: {kind: softening, k_star_N_per_mm: 0.1, alpha_per_mm: 0.5}",
-    "stiffening": "profile: {kind: stiffening, k_star_N_per_mm: 0.1, alpha_per_mm: 0.5}",
-    "msd": "profile: {kind: msd, k_star_N_per_mm: 0.1, tau_s: 2, delta: 0.7}\nshaping: {omega_k_rad_per_s: 1.5}",
+    "linear stiff": "profile: {k_star_N_per_mm: 0.2}\n"
+                    "force: {kind: sine, frequency_hz: 0.1, mean_N: 0.038, amplitude_N: 0.026, phase_deg: -90}",
+    "softening": "profile: {kind: softening, k_star_N_per_mm: 0.1, alpha_per_mm: 0.5}\n"
+                 "force: {kind: sine, frequency_hz: 0.1, mean_N: 0.028, amplitude_N: 0.017, phase_deg: -90}",
+    "stiffening": "profile: {kind: stiffening, k_star_N_per_mm: 0.1, alpha_per_mm: 0.5}\n"
+                  "force: {kind: sine, frequency_hz: 0.1, mean_N: 0.035, amplitude_N: 0.022, phase_deg: -90}",
+    "msd": "profile: {kind: msd, k_star_N_per_mm: 0.1, tau_s: 2, delta: 0.7}\nshaping: {omega_k_rad_per_s: 1.5}\n"
+           "force: {kind: steps, points: [[0, 0.015], [5, 0.045], [20, 0.015]]}",
 }
+"""Each profile with the force of its shipped spec (fig8a, fig8c, fig9a, fig9c, fig10a): the operating-point
+check needs forces the profile can carry (the default 0.006-0.026 N asks k* = 0.2 N/mm for u < 0)."""
 
 
 @pytest.mark.parametrize("name", SPECS)

@@ -19,8 +19,10 @@ STATIC = "design: {grid_points: 12, y_min_mm: 0.9, y_max_mm: 2.9, refine: REFINE
 """fig8a's profile, filter and domain on a coarse grid."""
 
 DYNAMIC = "design: {grid_points: 12, y_min_mm: 1.0, y_max_mm: 4.0, refine: REFINE}\nshaping: {omega_k_rad_per_s: 1.5}\n" \
-          "profile: {kind: msd, k_star_N_per_mm: 0.1, tau_s: 2, delta: 0.7}\n"
-"""A mass-spring-damper profile on the domain of specs/fig10*.yaml, coarse grid."""
+          "profile: {kind: msd, k_star_N_per_mm: 0.1, tau_s: 2, delta: 0.7}\n" \
+          "force: {kind: steps, points: [[0, 0.015], [5, 0.045], [20, 0.015]]}\n"
+"""A mass-spring-damper profile on the domain and under the forces of specs/fig10a.yaml, coarse grid
+(the default force asks this profile for u < 0 at its low end: the operating-point check fails it)."""
 
 
 @functools.cache

@@ -76,6 +76,13 @@ OP_SCAN_WIDEN_MM = 2.0
 OP_SCAN_MIN_MM = 0.02
 """Smallest y scanned (the physical plant's secant forms are singular at y = 0)."""
 
+OP_DOMAIN_TOL_MM = 1e-3
+"""Limit of the domain excess: the computed equilibrium carries the error of the scan's linear
+interpolation and of the calibration inverse (0.14 um measured where the nominal equilibrium is
+known exactly), so an equilibrium on the domain's edge (the default profile and force put y* at
+exactly 0.9 mm on fig8a's domain) counts as inside up to 1 um -- also the emulation's own agreement
+with this prediction (about 2 um)."""
+
 U_NOISE_SIGMAS = 3.0
 """Headroom the holding u must keep from each limit of the actuation range, in RMS of the u noise
 the rig loop predicts at the operating point: three standard deviations, so that the noise alone
@@ -83,7 +90,7 @@ drives u into a limit less than 0.3 % of the time (the reasoning of ``NOISE_U_RM
 
 OP_METRICS = ("op_domain_mm", "op_u_headroom")
 """Operating-point quantities of the certificate, per plant: the largest excess of the true
-equilibrium beyond the design domain (mm, <= 0 required) and the smallest headroom of the holding u
+equilibrium beyond the design domain (mm, <= ``OP_DOMAIN_TOL_MM`` required) and the smallest headroom of the holding u
 beyond its noise margin, as a fraction of the actuation range (>= 0 required)."""
 
 

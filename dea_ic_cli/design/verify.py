@@ -58,6 +58,7 @@ from .conditions import Normalisation, NormalisedPlant, bmi19, lmi24, lmi27
 from .loop import RIG, SAMPLED, LoopSettings, build_loop, decay_rates, hinf_force_to_z, loop_noise
 from .norms import HINF_REL_TOL, hinf_norm, hinf_norm_batch  # noqa: F401  (hinf_norm re-exported)
 from .operating import (
+    OP_DOMAIN_TOL_MM,
     OP_METRICS,
     U_NOISE_SIGMAS,
     OperatingPoints,
@@ -249,7 +250,7 @@ class Verification:
         "noise there), axis 0 = force", shape="(n_f,)"))
     op_domain_excess_mm: np.ndarray | None = field(default=None, metadata=declared(
         "mm", "operating point: how far the true equilibria (rig and ideal mode) lie beyond the design domain "
-        "(<= 0 required; inf: none found), axis 0 = force", shape="(n_f,)"))
+        "(<= OP_DOMAIN_TOL_MM required; inf: none found), axis 0 = force", shape="(n_f,)"))
     op_u_headroom: np.ndarray | None = field(default=None, metadata=declared(
         "-", "operating point: headroom of the holding u from the range limits beyond its noise margin, as a "
         "fraction of the actuation range (>= 0 required), axis 0 = force", shape="(n_f,)"))
@@ -495,10 +496,11 @@ def operating_metrics(setup: VerificationSetup, truth: Plant, y_mm: np.ndarray,
                                       st.u_range_kV2))
 
 
-OP_LABELS = {"op_domain_mm": ("operating point: true equilibrium beyond the design domain (mm)", "<="),
+OP_LABELS = {"op_domain_mm": ("operating point: true equilibrium beyond the design domain (mm)", "<=",
+                              OP_DOMAIN_TOL_MM),
              "op_u_headroom": (f"operating point: headroom of the holding u beyond {U_NOISE_SIGMAS:g} noise RMS / "
-                               "actuation range", ">=")}
-"""Check name and relation of each operating-point quantity (limit 0 for both)."""
+                               "actuation range", ">=", 0.0)}
+"""Check name, relation and limit of each operating-point quantity."""
 
 
 def _op_worst(op: OperatingResult) -> list[tuple[float, float]]:
@@ -516,9 +518,9 @@ def operating_checks(op: OperatingResult | None, suffix: str = "") -> list[Check
         return []
     out = []
     for name, (v, w) in zip(OP_METRICS, _op_worst(op)):
-        text, rel = OP_LABELS[name]
-        ok = v <= 0.0 if rel == "<=" else v >= 0.0
-        out.append(Check(f"{text}{suffix}", v, rel, 0.0, bool(ok), w if np.isfinite(w) else None))
+        text, rel, lim = OP_LABELS[name]
+        ok = v <= lim if rel == "<=" else v >= lim
+        out.append(Check(f"{text}{suffix}", v, rel, lim, bool(ok), w if np.isfinite(w) else None))
     return out
 
 
@@ -652,13 +654,13 @@ def _uncertain(setup: VerificationSetup, smp: PlantSample, K: np.ndarray, y: np.
         opy = np.array([[w for _, w in _op_worst(o)] for o in ops_ok])
         width = setup.y_domain_mm[1] - setup.y_domain_mm[0]
         for i, name in enumerate(OP_METRICS):
-            text, rel = OP_LABELS[name]
+            text, rel, lim = OP_LABELS[name]
             j = int(np.argmax(opw[:, i])) if rel == "<=" else int(np.argmin(opw[:, i]))
             v = float(opw[j, i])
-            ok = v <= 0.0 if rel == "<=" else v >= 0.0
-            checks.append(Check(f"{text}, worst of {S} plant samples", v, rel, 0.0, bool(ok),
+            ok = v <= lim if rel == "<=" else v >= lim
+            checks.append(Check(f"{text}, worst of {S} plant samples", v, rel, lim, bool(ok),
                                 float(opy[j, i]) if np.isfinite(opy[j, i]) else None))
-            margins.append(-v / width if rel == "<=" else v)
+            margins.append((lim - v) / width if rel == "<=" else v - lim)
             worst_of.append(j)
         op_arrays = dict(uncertain_op_worst_by_sample=opw, uncertain_op_y_by_sample=opy,
                          uncertain_op_worst=np.stack([np.max([o.domain_excess_mm for o in ops_ok], axis=0),
