@@ -175,11 +175,12 @@ def test_an_edited_force_csv_makes_the_design_stale(tmp_path):
 
 
 # -- issue 11: silent wrong answers, memory, path safety -------------------------------------------
-ABOVE = ("design: {grid_points: 12, y_min_mm: 0.9, y_max_mm: 4.0}\n"
+ABOVE = ("design: {grid_points: 12, y_min_mm: 0.9, y_max_mm: 4.0, f_min_N: 0.015, f_max_N: 0.03}\n"
          "profile: {kind: linear, k_star_N_per_mm: 0.013, y0_star_mm: 4.0}\n"
          "simulation: {duration_s: 1.0, warmup_s: 0.2, modes: [ideal]}\n")
 """A soft spring whose achievable force window (0 V to 2.5 kV) has a hole at 0.034-0.039 N and
-ends at 0.044 N (model.statics.profile_region_check on the reference plant)."""
+ends at 0.044 N (model.statics.profile_region_check on the reference plant).  The design covers
+0.015-0.03 N (its operating-point check holds there); the runs then apply forces beyond it."""
 
 
 @pytest.mark.parametrize("force, applied", [
@@ -267,7 +268,7 @@ def test_a_run_too_large_for_the_memory_is_refused_before_it_starts(tmp_path, mo
     assert huge == short
     # a machine with 0.4 GB free: simulate refuses before running anything
     monkeypatch.setattr(resources, "available_memory_bytes", lambda: 4 * 10**8)
-    spec = write_spec(tmp_path, "long", FAST_DESIGN + "simulation: {duration_s: 120}\n")
+    spec = write_spec(tmp_path, "long", LIN_SPEC + "simulation: {duration_s: 120}\n")
     res = run_cli(["simulate", str(spec)], tmp_path)
     assert res.code == 2
     assert re.search(r"needs about 0\.\d GB of memory; allowed: at most 0\.2 GB here \(50% of the 0\.4 GB available\)",
