@@ -582,7 +582,8 @@ def _check_limit(v: Verification, prefix: str) -> float | None:
 
 def _operating_point_panels(v: Verification, axs, worst: dict, style: FigureStyle) -> None:
     """The static operating points over the force range against the desired displacement y*(f)
-    (nominal and, with uncertainty, the worst plant sample): panels g, h, i of the verification figure."""
+    (nominal and, with uncertainty, the worst plant sample): panels g, h (and i, the holding u
+    itself, when there is room) of the verification figure."""
     L = style.label
     titles = (("g", "Operating point: true equilibrium beyond the domain", "equilibrium beyond domain"),
               ("h", "Operating point: headroom of the holding u", "headroom of u"),
@@ -608,6 +609,8 @@ def _operating_point_panels(v: Verification, axs, worst: dict, style: FigureStyl
     if v.uncertain_op_worst is not None:
         ax.plot(ys, _finite(v.uncertain_op_worst[1]), label=L("worst plant sample", "worst sample"), **worst)
     ax.set_ylabel(L("headroom beyond the noise margin / range [-]", "headroom / range [-]"))
+    if len(axs) < 3:
+        return
     ax = axs[2]
     if v.op_u_rig_kV2 is not None and v.op_u_margin_kV2 is not None:
         ax.plot(ys, _finite(v.op_u_rig_kV2), color="tab:blue", lw=lw, label="holding u")
@@ -624,13 +627,12 @@ def _verification_figure(d: Design, v: Verification, spec_name: str, path: Path,
     yd = v.y_dense_mm
     L = style.label
     ylab = _label(L("displacement y", "y"), units_of(Verification, "y_dense_mm"))
-    fig = _figure(style, (17, 12.5), 9.9, 13.5)
-    if style.single:  # the loop panels share y, the operating-point panels y*(f)
-        axs = fig.subplots(9, 1)
+    fig = _figure(style, (17, 12.5), 9.9, 10.0)
+    if style.single:  # a page high: the two checked operating-point quantities, not the holding u itself
+        axs = fig.subplots(8, 1)
         for a in axs[1:6]:
-            a.sharex(axs[0])
-        for a in axs[7:]:
-            a.sharex(axs[6])
+            a.sharex(axs[0])  # the loop panels share y, the operating-point panels y*(f)
+        axs[7].sharex(axs[6])
     else:
         axs = fig.subplots(3, 3)
     ax_lmi, ax_l2, ax_decay, ax_poles, ax_noise, ax_sense, *ax_op = axs.ravel()
