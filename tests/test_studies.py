@@ -152,6 +152,10 @@ def test_a_100_draw_montecarlo_of_a_shipped_spec(tmp_path):
     assert lo <= rig["failure_rate"] <= hi and rig["runs"] == MC_N
     agree = rig["certificate_vs_emulation"]
     assert sum(agree.values()) == MC_N
+    # every draw the certificate passes completes: the operating-point check fails the draws whose biased
+    # self-sensing moves the equilibrium out of the domain or the u range (without it, 21 of these passed)
+    assert agree["certificate_passes_run_fails"] == 0 and agree["certificate_passes_run_completes"] > 0
+    assert set(rig["completed_outside_domain"]) == {"certificate_passes", "certificate_fails"}
     assert json.loads((folder / "summary.json").read_text())["modes"]["rig"]["outcomes"] == rig["outcomes"]
     assert (folder / "table.csv").read_text().count("\n") == MC_N + 1
     assert (folder / "figures" / "study_distributions.png").stat().st_size > 10_000
