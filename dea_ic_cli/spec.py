@@ -318,7 +318,9 @@ class DesignSpec:
     lmi_margin: float = _f(1e-6, lo=0, lo_open=True, hi=1e-2, doc="strictness margin, solver units")
     refine: bool = _f(False, doc="refine the LMI gain on the BMI (19)-(20) with a full P (docs/design.md)")
     f_min_N: float | None = _f(None, lo=-FORCE_LIMIT_N, hi=FORCE_LIMIT_N, doc="force range for the "
-                                                                              "achievable-region check: give both "
+                                                                              "achievable-region check and the "
+                                                                              "operating-point checks of the "
+                                                                              "certificate: give both "
                                                                               "or neither (then it follows from the "
                                                                               "force input, a CSV force included)")
     f_max_N: float | None = _f(None, lo=-FORCE_LIMIT_N, hi=FORCE_LIMIT_N)
