@@ -383,3 +383,23 @@ def test_a_damaged_file_is_one_line_and_its_exit_code(base, tmp_path, case):
 def test_the_table_is_as_large_as_the_issue_asks():
     """At least ~60 damaged files (the campaign had 97)."""
     assert len(CASES) >= 60 and len({(c.file, c.id) for c in CASES}) == len(CASES)
+
+
+def test_a_file_of_other_code_that_does_not_read_says_so(base, tmp_path):
+    """A design.h5 whose recorded code version is not this one's and that fails to read (here: its
+    content hash no longer covers what it holds, as after a later dea-ic stores more) names the
+    code that wrote it instead of calling it damaged; the same damage under this code's version
+    stays 'damaged'."""
+    work = tmp_path / "w"
+    shutil.copytree(base, work)
+    path = work / DESIGN
+    with h5py.File(path, "a") as f:
+        f.attrs["design_sha256"] = "0" * 64
+    res = run_cli(["verify", DESIGN], work)
+    assert res.code == 6 and "damaged" in res.err and "written by dea-ic" not in res.err, res.err
+    with h5py.File(path, "a") as f:
+        f["inputs"].attrs["code_version"] = "0.0.1+000000000000"
+    res = run_cli(["verify", DESIGN], work)
+    assert res.code == 6 and "Traceback" not in res.err, res.err
+    assert "written by dea-ic 0.0.1+000000000000, not readable by this one" in res.err, res.err
+    assert "rerun 'dea-ic design SPEC'" in res.err and len(res.err.strip().splitlines()) == 1, res.err

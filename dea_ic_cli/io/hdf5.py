@@ -49,6 +49,7 @@ from ..design.integrity import structural_findings
 from ..design.synthesis import Design
 from ..errors import DeaIcError, ResultFileError
 from ..identity import SpecIdentity, content_sha256, file_sha256, resolved_spec_json, sha256_text
+from ..provenance import code_version
 from ..sim.trace import SIGNALS, Metrics, Trace, emit
 from ..spec import LoadedSpec
 from ..workspace import atomic_output, write_error
@@ -581,6 +582,30 @@ def _check_design(path: Path, spec: SpecRecord, design: Design, design_sha256: s
                               f"file); rerun 'dea-ic {step}'")
 
 
+@contextmanager
+def _written_by_other_code(path: Path, step: str) -> Iterator[None]:
+    """A file that does not read, written by other code than this (its /inputs/code_version), says so.
+
+    Within one format version, a later dea-ic may store more (or other) entries, which an older file
+    lacks or whose content hash no longer covers them; "damaged" would mislead there.  A file
+    written by this very code keeps the original message.
+    """
+    try:
+        yield
+    except ResultFileError as exc:
+        try:
+            with h5py.File(path, "r") as h5:
+                written_by = h5["inputs"].attrs["code_version"]
+            written_by = written_by.decode() if isinstance(written_by, bytes) else str(written_by)
+        except (OSError, KeyError, TypeError, ValueError):  # no recorded code version: the original error stands
+            raise exc from None
+        if written_by == code_version():
+            raise
+        raise ResultFileError(f"{path}: written by dea-ic {written_by}, not readable by this one "
+                              f"({code_version()}): {str(exc).removeprefix(f'{path}: ')}; rerun "
+                              f"'dea-ic {step}'") from None
+
+
 def read_design(path: str | Path) -> DesignFile:
     """Read a design.h5 written by :func:`write_design` into a :class:`DesignFile`.
 
@@ -592,9 +617,10 @@ def read_design(path: str | Path) -> DesignFile:
         match their recorded content hash (a damaged file).
     """
     path = Path(path)
-    with _open(path, FORMAT_DESIGN) as h5:
-        df = mapper.read(h5, DesignFile, extra=dict(path=path, file_sha256=file_sha256(path)))
-    _check_design(path, df.spec, df.design, df.design_sha256)
+    with _written_by_other_code(path, "design SPEC"):
+        with _open(path, FORMAT_DESIGN) as h5:
+            df = mapper.read(h5, DesignFile, extra=dict(path=path, file_sha256=file_sha256(path)))
+        _check_design(path, df.spec, df.design, df.design_sha256)
     return df
 
 
@@ -625,10 +651,11 @@ def read_traces(path: str | Path) -> TracesFile:
         with a signal missing or shorter than its time axis, or a time axis that is not increasing.
     """
     path = Path(path)
-    with _open(path, FORMAT_TRACES) as h5:
-        tf = mapper.read(h5, TracesFile, extra=dict(path=path, file_sha256=file_sha256(path)))
-    _check_design(path, tf.spec, tf.design, tf.design_sha256, step="simulate")
-    _check_runs(path, tf)
+    with _written_by_other_code(path, "simulate"):
+        with _open(path, FORMAT_TRACES) as h5:
+            tf = mapper.read(h5, TracesFile, extra=dict(path=path, file_sha256=file_sha256(path)))
+        _check_design(path, tf.spec, tf.design, tf.design_sha256, step="simulate")
+        _check_runs(path, tf)
     return tf
 
 
