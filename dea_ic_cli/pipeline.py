@@ -64,13 +64,16 @@ def naming_spec(loaded: LoadedSpec):
 
 def check_model(loaded: LoadedSpec) -> None:
     """What the design would refuse before solving, for ``validate``: the plant and the profile
-    on the verification grid of the design domain (model.build)."""
-    from .design.synthesis import grids, model_from_spec
+    on the verification grid of the design domain (model.build); for an auto domain, the start
+    of its search (the desired displacements must lie where the plant and the profile are usable)."""
+    from .design.synthesis import auto_start_domain, grids, model_from_spec
     from .model.build import check_plant_on_domain, check_profile_on_domain
 
     with naming_spec(loaded):
         plant, profile, _ = model_from_spec(loaded)
-        _, y_dense = grids(loaded.spec)
+        # an auto domain: the start of its search (the search never leaves where these checks hold)
+        start = auto_start_domain(loaded) if loaded.spec.design.domain == "auto" else None
+        _, y_dense = grids(loaded.spec, start)
         check_plant_on_domain(plant, y_dense)
         check_profile_on_domain(profile, y_dense)
 

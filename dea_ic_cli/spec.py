@@ -266,6 +266,8 @@ class IdentifiedPlantSpec:
     b21: tuple = _f((), doc="b21(y), mm/(s^2 kV^2)")
     Ce_nF: tuple = _f((), doc="Ce(y), nF")
     Re_kohm: tuple = _f((), doc="Re(y), kOhm")
+    fit_range_mm: tuple = _f((), doc="[lo, hi]: the displacements the polynomials were fitted on; an auto design "
+                                     "domain stays inside it (default: 0.05-6 mm)")
 
 
 @dataclass(frozen=True)
@@ -311,9 +313,24 @@ class DesignSpec:
                                                   "units where 1 is the natural scale; outside 1e-3..1e3 the LMI "
                                                   "entries span too many orders for the solver")
     W: typing.Any = _f("identity", doc="'identity', a list (diagonal) or a list of lists (n_m x n_m)")
-    y_min_mm: float = _f(0.5, lo=0.01, hi=Y_LIMIT_MM, doc="design domain; y -> 0 is a singular geometry")
-    y_max_mm: float = _f(5.0, lo=0, lo_open=True, hi=Y_LIMIT_MM, doc="(a membrane of cm radius moves mm, not metres)")
+    domain: str | None = _f(None, choices=("auto", "explicit"),
+                            doc="auto (the default without y_min_mm / y_max_mm): the narrowest domain holding the "
+                                "desired displacements of the force range with a margin for transients, grown while "
+                                "the loop certificate passes (docs/design.md); explicit (the default with them): "
+                                "y_min_mm..y_max_mm")
+    y_min_mm: float | None = _f(None, lo=0.01, hi=Y_LIMIT_MM, doc="explicit design domain (give both ends or "
+                                                                   "neither); y -> 0 is a singular geometry")
+    y_max_mm: float | None = _f(None, lo=0, lo_open=True, hi=Y_LIMIT_MM, doc="(a membrane of cm radius moves mm, "
+                                                                             "not metres)")
     grid_points: int = _f(50, lo=2, hi=5000)
+    search_grid_points: int = _f(20, lo=5, hi=1000, doc="auto domain: grid of each trial design while the domain is "
+                                                        "searched (the final design uses grid_points)")
+    domain_gain_limit: float = _f(3.0, lo=1.0, hi=1e6, doc="auto domain: an end grows only while ||K~ W|| stays within "
+                                                           "this many times the narrowest domain's (docs/design.md)")
+    formulation: str = _f("auto", choices=("auto", "continuous", "sampled"),
+                          doc="continuous: (24) on the frozen continuous loop (the paper); sampled: (24) and its "
+                              "sampled-data counterpart at the control rate with the delay and the amplifier; auto: "
+                              "continuous, and sampled when the continuous gain fails a sampled-data check")
     dense_factor: int = _f(10, lo=10, hi=100, doc="verification grid = dense_factor x grid_points")
     lmi_margin: float = _f(1e-6, lo=0, lo_open=True, hi=1e-2, doc="strictness margin, solver units")
     refine: bool = _f(False, doc="refine the LMI gain on the BMI (19)-(20) with a full P (docs/design.md)")
@@ -437,6 +454,11 @@ class UncertaintySpec:
     max_vertices: int = _f(16, lo=0, hi=1024, doc="all 2^P vertices of the box when there are at most this many, "
                                                   "else a seeded subset of this many (incl. the all-low and all-high corners)")
     seed: int = _f(0, lo=0, doc="seed of the vertex subset and of the space-filling sample")
+    design: str = _f("robust", choices=("robust", "nominal"),
+                     doc="robust: the LMIs are imposed for the nominal plant and every plant of the design sample "
+                         "(docs/design.md); nominal: for the nominal plant only (the box is then only verified)")
+    design_samples: int = _f(4, lo=0, hi=200, doc="robust design: space-filling plant samples besides the vertices "
+                                                  "(drawn with seed + 1, so that they differ from the verification's)")
 
     @property
     def enabled(self) -> bool:
@@ -717,14 +739,31 @@ def weight_array(W, n_m: int) -> np.ndarray:
     return arr
 
 
+def _check_domain(spec: Spec) -> Spec:
+    """Resolve ``design.domain`` (auto without y_min_mm / y_max_mm, explicit with both) and check it."""
+    d, p = spec.design, spec.profile
+    given = [k for k in ("y_min_mm", "y_max_mm") if getattr(d, k) is not None]
+    domain = d.domain or ("explicit" if given else "auto")
+    if domain == "auto" and given:
+        raise SpecError(f"design.{given[0]}: {getattr(d, given[0])} given with design.domain: auto; allowed: "
+                        f"either domain: auto (chosen by the design) or both y_min_mm and y_max_mm")
+    if domain == "explicit":
+        if len(given) < 2:
+            missing = "y_max_mm" if given == ["y_min_mm"] else "y_min_mm"
+            raise SpecError(f"design.{missing}: missing; an explicit design domain needs both y_min_mm and y_max_mm "
+                            f"(or neither, for domain: auto)")
+        if d.y_max_mm <= d.y_min_mm:
+            raise SpecError(f"design.y_max_mm: {d.y_max_mm} must be greater than design.y_min_mm ({d.y_min_mm})")
+        if not d.y_min_mm <= p.y0_star_mm <= d.y_max_mm:
+            raise SpecError(f"profile.y0_star_mm: {p.y0_star_mm} lies outside the design domain "
+                            f"[{d.y_min_mm}, {d.y_max_mm}] mm")
+    return dataclasses.replace(spec, design=dataclasses.replace(d, domain=domain))
+
+
 def _cross_checks(spec: Spec) -> Spec:
     """Rules that involve more than one field."""
+    spec = _check_domain(spec)
     d, p, s = spec.design, spec.profile, spec.simulation
-    if d.y_max_mm <= d.y_min_mm:
-        raise SpecError(f"design.y_max_mm: {d.y_max_mm} must be greater than design.y_min_mm ({d.y_min_mm})")
-    if not d.y_min_mm <= p.y0_star_mm <= d.y_max_mm:
-        raise SpecError(f"profile.y0_star_mm: {p.y0_star_mm} lies outside the design domain "
-                        f"[{d.y_min_mm}, {d.y_max_mm}] mm")
     if p.kind == "msd":
         by_mb = p.m_star_N_s2_per_mm is not None or p.b_star_N_s_per_mm is not None
         by_td = p.tau_s is not None or p.delta is not None
@@ -752,6 +791,15 @@ def _cross_checks(spec: Spec) -> Spec:
             for i, c in enumerate(coef):
                 _check_range(f"plant.identified.{k}[{i}]", _number(f"plant.identified.{k}[{i}]", c, False, COEF_RULE),
                              COEF_RULE)
+        fr = ident.fit_range_mm
+        if fr:
+            rule = dict(lo=0.01, hi=Y_LIMIT_MM)
+            lo_hi = [_number(f"plant.identified.fit_range_mm[{i}]", v, False, rule) for i, v in enumerate(fr)]
+            if len(lo_hi) != 2 or not lo_hi[0] < lo_hi[1]:
+                raise SpecError(f"plant.identified.fit_range_mm: {list(fr)} is not a range; allowed: [lo, hi] with "
+                                f"0.01 <= lo < hi <= {Y_LIMIT_MM:g} mm")
+            for i, v in enumerate(lo_hi):
+                _check_range(f"plant.identified.fit_range_mm[{i}]", v, rule)
     elif spec.plant.reference.r_out_mm <= spec.plant.reference.r_in_mm:
         raise SpecError(f"plant.reference.r_out_mm: {spec.plant.reference.r_out_mm} must exceed r_in_mm "
                         f"({spec.plant.reference.r_in_mm})")

@@ -101,7 +101,9 @@ def design_data(d, exp) -> dict[str, Any]:
         "K_candidate": None if d.K_candidate is None else [float(k) for k in d.K_candidate],
         "K_units": list(d.K_element_units), "state_names": list(d.state_names), "state_units": list(d.state_units),
         "gamma": _f(d.gamma), "norm_KW": _f(d.norm_KW), "lambda": float(d.lam),
-        "y_domain_mm": list(d.y_domain_mm),
+        "y_domain_mm": list(d.y_domain_mm), "domain": domain_data(d.domain),
+        "formulation": d.formulation, "formulation_note": d.formulation_note or None,
+        "robust_design_samples": None if d.design_samples is None else np.asarray(d.design_samples).tolist(),
         "worst_lmi_margin": None if v is None else v.worst_lmi_margin,
         "hinf_max": None if v is None else float(v.hinf_dense.max()),
         "spectral_abscissa_max": None if v is None else float(v.spectral_abscissa_dense.max()),
@@ -115,9 +117,31 @@ def design_data(d, exp) -> dict[str, Any]:
     }
 
 
+def domain_data(c) -> dict[str, Any] | None:
+    """The auto domain: what was chosen, the limits and why each end stopped, every trial."""
+    if c is None:
+        return None
+    keys = ("y_min_mm", "y_max_mm", "f_min_N", "f_max_N", "y_star_min_mm", "y_star_max_mm", "start_min_mm",
+            "start_max_mm", "limit_min_mm", "limit_max_mm", "limit_min_reason", "limit_max_reason", "transient_down_mm",
+            "transient_up_mm", "required_min_mm", "required_max_mm", "stop_min", "stop_max", "search_grid_points",
+            "search_s")
+    out: dict[str, Any] = {k: getattr(c, k) for k in keys}
+    out["trials"] = [dataclasses.asdict(t) for t in c.trials]
+    return out
+
+
 def design_lines(d, exp) -> list[str]:
     written = exp.design_path if d.designed else exp.failed_design_path
     lines = [f"experiment: {exp.name} (now current)  ->  {show_path(written)}"]
+    if d.domain is not None:
+        lines += d.domain.explain()
+    else:
+        lines.append(f"domain: explicit {d.y_domain_mm[0]:g}-{d.y_domain_mm[1]:g} mm")
+    form = "continuous (24)" if d.formulation == "continuous" else "sampled-data: (24) and its counterpart at the control rate"
+    lines.append(f"formulation: {form}" + (f"; {d.formulation_note}" if d.formulation_note else ""))
+    if d.design_samples is not None:
+        lines.append(f"robust design: the LMIs hold for the nominal plant and {len(d.design_samples)} plant samples of "
+                     f"the uncertainty box")
     gain = d.gain
     if gain is not None:
         terms = ", ".join(f"{k:.4g} {u}" for k, u in zip(gain, d.K_element_units))
@@ -127,7 +151,8 @@ def design_lines(d, exp) -> list[str]:
     if d.verification is not None:
         lines += verification_lines(d.verification)
     t = d.timings_s
-    lines.append(f"build {t['build']:.2f} s, solve {t['solve']:.2f} s, verify {t['verify']:.2f} s")
+    lines.append(f"build {t['build']:.2f} s, solve {t['solve']:.2f} s, verify {t['verify']:.2f} s"
+                 + (f", domain search {t['domain']:.1f} s" if "domain" in t else "") + f", total {t['total']:.1f} s")
     lines.append(f"status: {DESIGN_STATUS_TEXT.get(str(d.status), str(d.status))}")
     if d.advice:
         lines.append(f"advice: {d.advice}")
@@ -237,8 +262,24 @@ def statics_data(loaded, s) -> dict[str, Any]:
                                                          s.usable_force_windows_N),
         "reachable_mm": None if s.reachable_mm is None else [float(v) for v in s.reachable_mm],
         "design_domain_mm": [spec.design.y_min_mm, spec.design.y_max_mm],
+        "design_domain": spec.design.domain,
+        "auto_domain": _auto_domain(loaded),
         "scan_mm": [float(s.y_mm[0]), float(s.y_mm[-1])],
     }
+
+
+def _auto_domain(loaded) -> dict[str, Any] | None:
+    """Where an auto design domain starts and may grow (for an auto spec with a force range)."""
+    if loaded.spec.design.domain != "auto":
+        return None
+    from .design.synthesis import auto_domain_bounds
+    from .model.build import force_range
+
+    if force_range(loaded.spec, loaded.path.parent if loaded.path else None) is None:
+        return None
+    start, (lo, lo_why), (hi, hi_why) = auto_domain_bounds(loaded)
+    return {"start_mm": [float(start[0]), float(start[1])], "limits_mm": [float(lo), float(hi)],
+            "limit_reasons": [lo_why, hi_why]}
 
 
 def _window_text(w, unit: str = "N") -> str:
@@ -291,6 +332,15 @@ def statics_lines(loaded, s) -> list[str]:
         eq.append(f"{v:g} kV: {pts} mm")
     lines.append("zero-force equilibria: " + ("; ".join(eq) if eq else "none in the scan"))
     d = spec.design
+    if d.domain == "auto":
+        a = _auto_domain(loaded)
+        if a is None:
+            lines.append("design domain: auto, but the force range is unknown (set design.f_min_N and f_max_N)")
+        else:
+            lines.append(f"design domain: auto, starting at {_span(*a['start_mm'], 3)} mm and growing at most to "
+                         f"{_span(*a['limits_mm'], 3)} mm while the loop certificate passes")
+            lines.append(f"  lower limit: {a['limit_reasons'][0]}; upper limit: {a['limit_reasons'][1]}")
+        return lines
     lines.append(f"design domain of the spec: {d.y_min_mm:g} to {d.y_max_mm:g} mm"
                  + _domain_verdict(s, d.y_min_mm, d.y_max_mm))
     if s.reachable_mm is not None and (s.reachable_mm[0] < d.y_min_mm or s.reachable_mm[1] > d.y_max_mm):

@@ -6,6 +6,7 @@ plant:
   kind: identified
   identified:
     m_g: 2.05
+    fit_range_mm: [0.5, 5.0]   # where the polynomials were fitted (an auto design domain stays inside it)
     a21: [335261, -1.03193e+06, 1.36125e+06, -1.01817e+06, 468110, -134555, 23524, -2285.47, 94.5462]   # 1/s^2
     a22: [-48.7805]   # 1/s
     a23: [-8.56867, 66835.8, -129.288, -1303.58, -145.392, 124.081, -23.535, 2.06637, -0.0731835]   # mm/s^2

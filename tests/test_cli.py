@@ -288,11 +288,16 @@ def test_a_spec_named_by_dots_writes_nothing_anywhere(tmp_path, file_name, text)
 
 
 @pytest.mark.parametrize("text, message", [
-    ("profile: {kind: softening, k_star_N_per_mm: 0.1, alpha_per_mm: 0.9}\n",
+    ("design: {y_min_mm: 0.5, y_max_mm: 5.0}\nprofile: {kind: softening, k_star_N_per_mm: 0.1, alpha_per_mm: 0.9}\n",
      "profile.alpha_per_mm: 0.9 makes the desired force k*(y) (y0* - y) turn back at y = 1.79 mm"),
-    ("plant: {kind: identified, identified: {m_g: 2.0, a21: [-5000], a22: [-50], a23: [1.0e5], a31: [0.04], "
+    ("design: {y_min_mm: 0.5, y_max_mm: 5.0}\n"
+     "plant: {kind: identified, identified: {m_g: 2.0, a21: [-5000], a22: [-50], a23: [1.0e5], a31: [0.04], "
      "a33: [-2], b21: [-1], Ce_nF: [0.11], Re_kohm: [20]}}\n",
      "plant: b21(y) must be positive on the design domain"),
+    # an auto domain: its start already holds the desired displacements, where b21 < 0
+    ("plant: {kind: identified, identified: {m_g: 2.0, a21: [-5000], a22: [-50], a23: [1.0e5], a31: [0.04], "
+     "a33: [-2], b21: [-1], Ce_nF: [0.11], Re_kohm: [20]}}\n",
+     "design.domain: auto: the desired displacements"),
 ])
 def test_validate_refuses_what_design_would_refuse_naming_the_spec(tmp_path, text, message):
     spec = write_spec(tmp_path, "model", text)
@@ -326,10 +331,11 @@ def test_a_tampered_gain_fails_verify(tmp_path):
     assert run_cli(["verify", str(f)], tmp_path).code == 6  # edited in place: damaged
 
 
-def test_a_spec_without_design_block_is_never_reported_as_designed(tmp_path):
-    """The default domain 0.5-5 mm gives gains the rig loop cannot run: exit 4, the failing check
-    and the fix named, K null in --json (the candidate under its own name), verify re-runs it."""
-    spec = write_spec(tmp_path, "plain", "{}\n")
+def test_a_domain_too_wide_is_never_reported_as_designed(tmp_path):
+    """The domain 0.5-5 mm (the default before domains were chosen automatically) gives gains the
+    rig loop cannot run: exit 4, the failing check and the fix named, K null in --json (the
+    candidate under its own name), verify re-runs it."""
+    spec = write_spec(tmp_path, "plain", "design: {y_min_mm: 0.5, y_max_mm: 5.0}\n")
     res = run_cli(["design", str(spec), "--json"], tmp_path)
     assert res.code == 4
     summary = json.loads(res.out)

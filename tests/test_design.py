@@ -150,4 +150,5 @@ def test_a_softening_curve_that_turns_back_is_refused():
     from dea_ic_cli.errors import SpecError
 
     with pytest.raises(SpecError, match=r"^profile\.alpha_per_mm: 0\.5 makes the desired force .* turn back at y = 0\.[89]"):
-        design_from_spec(parse_spec("profile: {kind: softening, k_star_N_per_mm: 0.1, alpha_per_mm: 0.5}"))
+        design_from_spec(parse_spec("design: {y_min_mm: 0.5, y_max_mm: 5.0}\n"
+                                    "profile: {kind: softening, k_star_N_per_mm: 0.1, alpha_per_mm: 0.5}"))

@@ -80,7 +80,7 @@ def test_construction_equals_the_reference_evaluation_on_random_data(rng, n_m, l
 
 
 def test_construction_equals_the_reference_on_a_spec(plant, rng):
-    loaded = parse_spec("design: {grid_points: 12}\n")
+    loaded = parse_spec("design: {grid_points: 12, y_min_mm: 0.5, y_max_mm: 5.0}\n")
     pl, prof, sh = model_from_spec(loaded)
     y, _ = grids(loaded.spec)
     aug = build_augmented(pl, prof, sh, y)

@@ -228,8 +228,8 @@ def test_an_own_actuator_with_a_fast_loop_is_caught():
     """The reported case: z0 = 50 um, k_s = 55 N/m, m = 3 g, y_n = 3.1 mm with fig8b's profile and
     forces on the default domain: K ~ 50x fig8b's, a sampled-data pole outside the unit circle."""
     loaded = _spec("fig8b", plant={"reference": {"z0_um": 50, "k_s_N_per_m": 55, "m_g": 3, "y_n_mm": 3.1}},
-                   design={"y_min_mm": 0.5, "y_max_mm": 5.0})
-    d = design_from_spec(loaded)
+                   design={"y_min_mm": 0.5, "y_max_mm": 5.0, "formulation": "continuous"})
+    d = design_from_spec(loaded)  # (formulation auto on this case: tests/test_synthesis_aware.py)
     assert d.status == "verification_failed" and d.K is None
     c = _check(d, "sampled-data loop slowest decay")
     assert not c.passed and math.exp(c.value / loaded.spec.simulation.control_rate_hz) > 1.0  # |z| > 1
@@ -244,7 +244,8 @@ def test_uncertainty_finds_the_destabilising_corner():
     scan: spectral abscissa +141 1/s at F_n = 0.5 N); C10 +-5 % does not.  The sample holds the
     vertices, so the worst case is found, at F_n = 0.5, and the rank correlation names F_n."""
     loaded = _spec("fig8a", design={"grid_points": 20},
-                   uncertainty={"parameters": {"F_n_N": [0.5, 0.8], "C10_MPa": "5%"}, "samples": 4, "seed": 1})
+                   uncertainty={"parameters": {"F_n_N": [0.5, 0.8], "C10_MPa": "5%"}, "samples": 4, "seed": 1,
+                                "design": "nominal"})
     d = design_from_spec(loaded)
     v = d.verification
     assert d.status == "verification_failed" and d.K is None

@@ -61,7 +61,7 @@ def test_the_reference_windows_of_the_docs():
 def test_a_soft_spring_far_out_has_a_hole_in_its_window():
     """k* = 0.013 N/mm at y0* = 4 mm: the desired line crosses the 0 V curve's hump, so the forces
     0.034-0.039 N are not holdable (tests/test_cli.py, ABOVE)."""
-    loaded = parse_spec("profile: {k_star_N_per_mm: 0.013, y0_star_mm: 4.0}\ndesign: {y_max_mm: 4.0}\n")
+    loaded = parse_spec("profile: {k_star_N_per_mm: 0.013, y0_star_mm: 4.0}\ndesign: {y_min_mm: 0.5, y_max_mm: 4.0}\n")
     plant, profile = plant_from_spec(loaded.spec.plant), profile_from_spec(loaded.spec.profile)
     w = force_windows(plant, profile, 0.0, 2.5, (0.05, 6.0))
     comp = w[w[:, 1] > 0]

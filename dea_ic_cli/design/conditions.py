@@ -42,12 +42,17 @@ this substitution is exact: it changes the conditioning, not the problem or K.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..declare import declared
 from ..model.augmented import AugmentedPlant
+
+if TYPE_CHECKING:
+    from .loop import SampledLoop
 
 
 @dataclass(frozen=True)
@@ -68,11 +73,38 @@ class Normalisation:
         "rad/s", "solver time scale omega_t = sqrt(omega_ref omega_slow)"))
     d: np.ndarray | None = field(default=None, metadata=declared(
         "-", "diagonal balancing of the solver coordinates (absent: none)", shape="(n_a,)"))
+    d_sampled: np.ndarray | None = field(default=None, metadata=declared(
+        "-", "diagonal balancing of the sampled loop's actuator-path states a, u_h, q_1..q_d (absent: none)",
+        shape="(n - n_a,)"))
 
-    def balanced(self, d: np.ndarray) -> Normalisation:
-        """Same normalised coordinates, solver coordinates rescaled by the diagonal ``d`` (n_a,)."""
+    def balanced(self, d: np.ndarray, d_sampled: np.ndarray | None = None) -> Normalisation:
+        """Same normalised coordinates, solver coordinates rescaled by the diagonal ``d`` (n_a,)
+        (and ``d_sampled`` on the actuator-path states of the sampled loop)."""
         return Normalisation(self.t, self.f_ref_N, self.u_ref_kV2, self.omega_ref_rad_per_s,
-                             self.time_scale_rad_per_s, np.asarray(d, dtype=float))
+                             self.time_scale_rad_per_s, np.asarray(d, dtype=float),
+                             None if d_sampled is None else np.asarray(d_sampled, dtype=float))
+
+    def apply_sampled(self, loop: SampledLoop) -> SampledPlant:
+        """The sampled loop in solver coordinates and delta form (see :func:`lmi_sampled`).
+
+        States [x_m, x3 | a, u_h, q_1..q_d]: the first n_a share the units and the balancing of
+        x_a; the actuator-path states are inputs u in kV^2 and take u_ref.  With Tc the control
+        period, A^ = T^-1 (A0 - I) T / (Tc omega_t), b^ = T^-1 b u_ref / (Tc omega_t),
+        B_f^ = T^-1 B_f f_ref / (Tc omega_t), C_z^ = C_z T / f_ref and tau = Tc omega_t: the delta
+        operator (xi+ - xi) / Tc in the solver's time unit.  Exact: xi+ = (I + tau A^) xi + ...
+        """
+        n_a = self.t.size
+        n = loop.n
+        d = np.ones(n_a) if self.d is None else self.d
+        ds = np.ones(n - n_a) if self.d_sampled is None else self.d_sampled
+        t = np.concatenate([self.t * d, self.u_ref_kV2 * ds])
+        w = self.time_scale_rad_per_s
+        h = loop.period_s * w
+        A = (loop.A0 - np.eye(n)[None]) * (t[None, None, :] / t[None, :, None]) / h
+        return SampledPlant(
+            y_mm=loop.y_mm, A=A, b=loop.b / t[None, :] * self.u_ref_kV2 / h,
+            B_f=loop.B_f / t[None, :] * self.f_ref_N / h, C_z=loop.C_z * t[None, :] / self.f_ref_N,
+            D_z=loop.D_z.copy(), n_m=loop.n_m, tau=h, time_scale=w, d=d[:loop.n_m])
 
     def apply(self, aug: AugmentedPlant) -> NormalisedPlant:
         """Exact change of coordinates (and of time scale) of the augmented plant (15) into the
@@ -145,6 +177,53 @@ class NormalisedPlant:
     def lmi_size(self) -> int:
         """Side of the matrix in (24): n_m + 1 (x3) + 1 (f) + 1 (z)."""
         return self.n_m + 3
+
+
+@dataclass(frozen=True)
+class SampledPlant:
+    """The sampled loop (:class:`~dea_ic_cli.design.loop.SampledLoop`) in solver coordinates and
+    delta form, grid point on axis 0 (:meth:`Normalisation.apply_sampled`).
+
+    A (N, n, n), b (N, n), B_f (N, n), C_z (N, n), D_z (N,); the transition of the loop that runs is
+    I + tau (A - b K^ C_m), K^ the solver-coordinate gain on the first n_m states.
+    """
+
+    y_mm: np.ndarray
+    A: np.ndarray
+    b: np.ndarray
+    B_f: np.ndarray
+    C_z: np.ndarray
+    D_z: np.ndarray
+    n_m: int
+    tau: float
+    time_scale: float = 1.0
+    d: np.ndarray | None = None
+
+    @property
+    def N(self) -> int:
+        return self.y_mm.size
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[1]
+
+    @property
+    def lmi_size(self) -> int:
+        """Side of the matrix of :func:`lmi_sampled`: 2 n + 2."""
+        return 2 * self.n + 2
+
+    def subset(self, idx) -> SampledPlant:
+        idx = np.atleast_1d(idx)
+        return SampledPlant(self.y_mm[idx], self.A[idx], self.b[idx], self.B_f[idx], self.C_z[idx], self.D_z[idx],
+                            self.n_m, self.tau, self.time_scale, self.d)
+
+    def joined(self, other: SampledPlant) -> SampledPlant:
+        """This plant's grid points followed by those of ``other`` (same coordinates)."""
+        def cat(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+            return np.concatenate([a, b])
+        return SampledPlant(cat(self.y_mm, other.y_mm), cat(self.A, other.A), cat(self.b, other.b),
+                            cat(self.B_f, other.B_f), cat(self.C_z, other.C_z), cat(self.D_z, other.D_z),
+                            self.n_m, self.tau, self.time_scale, self.d)
 
 
 def normalisation_for(aug: AugmentedPlant, plant, profile, shaping, v_max_kV: float) -> Normalisation:
@@ -279,6 +358,92 @@ def bmi19(npl: NormalisedPlant, P: np.ndarray, K_hat: np.ndarray, lam2) -> np.nd
     L[:, n + 1, n] = npl.D_f
     L[:, n + 1, n + 1] = -lam2
     return L
+
+
+def sampled_slack(P1: np.ndarray, G21: np.ndarray, G2: np.ndarray) -> np.ndarray:
+    """The slack G = [[P1, 0], [G21, G2]] of :func:`lmi_sampled` (rows x_m, then the other states)."""
+    m, nu = P1.shape[0], G2.shape[0]
+    G = np.zeros((m + nu, m + nu))
+    G[:m, :m] = P1
+    G[m:, :m] = G21
+    G[m:, m:] = G2
+    return G
+
+
+def lmi_sampled(spl: SampledPlant, P1: np.ndarray, Y: np.ndarray, G21: np.ndarray, G2: np.ndarray,
+                Pt: np.ndarray, lam2) -> np.ndarray:
+    """Sampled-data counterpart of (24): left-hand side at every grid point, shape (N, 2n + 2, 2n + 2),
+    required negative definite.
+
+    Parameters
+    ----------
+    spl : SampledPlant
+        The loop at the control rate with the computation delay and the amplifier (delta form).
+    P1 : (n_m, n_m), Y : (n_m,)
+        The decision variables of (22)-(23), shared with (24): K^ = Y P1^-1 (32).
+    G21 : (n - n_m, n_m), G2 : (n - n_m, n - n_m)
+        The rest of the slack G = [[P1, 0], [G21, G2]].
+    Pt : (n, n)
+        Lyapunov matrix of the sampled loop (full, one for the whole grid).
+    lam2 : float
+        lambda^2.
+
+    Notes
+    -----
+    For the discrete system xi+ = A_d xi + B w, z = C xi + D w, the extended bounded-real lemma of
+    de Oliveira, Geromel and Bernussou (2002) states ||T_wz||_inf < lambda iff some P = P^T and G
+    satisfy
+
+        [ P        A_d G       B    0      ]
+        [ .        G + G^T - P  0    G^T C^T ]  > 0 .
+        [ .        .            I    D^T    ]
+        [ .        .            .    lam^2 I ]
+
+    The slack decouples the gain from the Lyapunov matrix: with A_d = A0 - b K C_m and a slack
+    G = [[P1, 0], [G21, G2]] (zero upper-right block), K C_m G = [K P1, 0] = [Y, 0], so the
+    condition is linear in (Pt, P1, G21, G2, Y) while P itself is full.  Block-diagonal P (22)
+    is too restrictive here: the delay line and the amplifier carry the input to x_m, and with
+    P = diag(P1, P2) the condition failed even for gains whose sampled loop has an l2 gain of 0.88.
+
+    At 5 kHz A_d = I + Tc A_delta is close to I and the matrix above is ill-conditioned; with
+    A_d = I + tau A^, B = tau B^ (solver time unit), P = tau Pt and G = tau G~, the congruence that
+    subtracts the second block row from the first and scales the rows by 1 / tau and 1 / sqrt(tau)
+    gives the equivalent, well-scaled form evaluated here (its negative)::
+
+        [ -He{A^ G}   sqrt(tau) A^ G + (Pt - G^T)/sqrt(tau)   B^   -G^T C^T          ]
+        [ .           G + G^T - Pt                            0    sqrt(tau) G^T C^T  ]  > 0
+        [ .           .                                       1    D                 ]
+        [ .           .                                       .    lam^2             ]
+
+    As tau -> 0 it becomes the continuous bounded-real lemma of (24) in Pt.  Pt > 0 follows from
+    it.  The frozen-point certificate of the discrete l2 gain from the held force to z at the
+    control samples, and of the stability of the loop that runs.
+    """
+    n, m = spl.n, spl.n_m
+    N = spl.N
+    G = sampled_slack(P1, G21, G2)
+    KC = np.zeros(n)
+    KC[:m] = Y  # K^ C_m G = [Y, 0]
+    AG = spl.A @ G - spl.b[:, :, None] * KC[None, None, :]
+    r = math.sqrt(spl.tau)
+    CG = spl.C_z @ G  # rows: (G^T C^T)^T
+    M = np.zeros((N, 2 * n + 2, 2 * n + 2))
+    M[:, :n, :n] = -sym(AG)
+    M12 = r * AG + (Pt - G.T)[None] / r
+    M[:, :n, n:2 * n] = M12
+    M[:, n:2 * n, :n] = np.swapaxes(M12, 1, 2)
+    M[:, n:2 * n, n:2 * n] = (G + G.T - Pt)[None]
+    M[:, :n, 2 * n] = spl.B_f
+    M[:, 2 * n, :n] = spl.B_f
+    M[:, :n, 2 * n + 1] = -CG
+    M[:, 2 * n + 1, :n] = -CG
+    M[:, n:2 * n, 2 * n + 1] = r * CG
+    M[:, 2 * n + 1, n:2 * n] = r * CG
+    M[:, 2 * n, 2 * n] = 1.0
+    M[:, 2 * n, 2 * n + 1] = spl.D_z
+    M[:, 2 * n + 1, 2 * n] = spl.D_z
+    M[:, 2 * n + 1, 2 * n + 1] = lam2
+    return -M
 
 
 def norm_KW(K_tilde: np.ndarray, W: np.ndarray) -> float:

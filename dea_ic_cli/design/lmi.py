@@ -43,7 +43,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..declare import declared
-from .conditions import NormalisedPlant, lmi24, lmi27
+from .conditions import NormalisedPlant, SampledPlant, lmi24, lmi27, lmi_sampled
 
 log = logging.getLogger(__name__)
 
@@ -101,6 +101,8 @@ class LmiSolution:
     build_s : float
         Seconds spent constructing the problems: NumPy bases of the conditions and the sparse
         conic data.
+    Pt, G21, G2 : arrays or None
+        The sampled-data certificate (:func:`~.conditions.lmi_sampled`) when it was imposed.
     """
 
     outcome: str
@@ -111,6 +113,9 @@ class LmiSolution:
     K_hat: np.ndarray | None
     attempts: list[Attempt] = field(default_factory=list)
     build_s: float = 0.0
+    Pt: np.ndarray | None = None
+    G21: np.ndarray | None = None
+    G2: np.ndarray | None = None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -523,24 +528,128 @@ def walk_ladder(prob: ConicProblem, phase: str, validate: Callable[[np.ndarray],
     return (candidate, SOLVED) if candidate is not None else (None, UNSOLVED)
 
 
+# The LMI eigenvalue problem (24), (27), with the sampled-data condition when asked
 # ---------------------------------------------------------------------------------------------
-# The LMI eigenvalue problem (24), (27)
-# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Decision:
+    """The decision variables in solver coordinates (see :class:`Layout`).
+
+    P1 (n_m, n_m), P2 (1, 1), Y (n_m,), gamma2 of (22)-(27); lam2 when lambda is a variable; Pt
+    (n, n), G21 (n - n_m, n_m), G2 (n - n_m, n - n_m) of the sampled-data condition
+    (:func:`~.conditions.lmi_sampled`) when it is imposed, else None.
+    """
+
+    P1: np.ndarray
+    P2: np.ndarray
+    Y: np.ndarray
+    gamma2: float
+    lam2: float | None = None
+    Pt: np.ndarray | None = None
+    G21: np.ndarray | None = None
+    G2: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where each decision variable sits in the decision vector theta.
+
+    theta = [triu(P1), P2, Y, triu(Pt), vec(G21), vec(G2), gamma^2, (lambda^2)]: the sampled-data
+    block only when ``n`` (side of the sampled loop's state) is given, lambda^2 only when it is
+    free (the diagnosis).  Without both, theta = [triu(P1), P2, Y, gamma^2] as always.
+    """
+
+    m: int
+    n: int = 0
+    lam_free: bool = False
+
+    @property
+    def nu(self) -> int:
+        return self.n - self.m if self.n else 0
+
+    @property
+    def n_p1(self) -> int:
+        return self.m * (self.m + 1) // 2
+
+    @property
+    def i_p2(self) -> int:
+        return self.n_p1
+
+    @property
+    def i_y(self) -> int:
+        return self.n_p1 + 1
+
+    @property
+    def i_pt(self) -> int:
+        return self.i_y + self.m
+
+    @property
+    def n_pt(self) -> int:
+        return self.n * (self.n + 1) // 2
+
+    @property
+    def i_g21(self) -> int:
+        return self.i_pt + self.n_pt
+
+    @property
+    def i_g2(self) -> int:
+        return self.i_g21 + self.nu * self.m
+
+    @property
+    def i_gamma2(self) -> int:
+        return self.i_g2 + self.nu * self.nu
+
+    @property
+    def n_theta(self) -> int:
+        return self.i_gamma2 + 1 + (1 if self.lam_free else 0)
+
+    @property
+    def i_obj(self) -> int:
+        """The minimised entry: gamma^2, or lambda^2 when lambda is free."""
+        return self.n_theta - 1
+
+    @property
+    def sampled(self) -> bool:
+        return self.n > 0
+
+    def unpack(self, theta: np.ndarray) -> Decision:
+        m = self.m
+        P1 = _sym_from_triu(theta[:self.n_p1], m)
+        P2 = np.array([[theta[self.i_p2]]])
+        Y = np.asarray(theta[self.i_y:self.i_y + m])
+        Pt = G21 = G2 = None
+        if self.sampled:
+            Pt = _sym_from_triu(theta[self.i_pt:self.i_pt + self.n_pt], self.n)
+            G21 = np.asarray(theta[self.i_g21:self.i_g2]).reshape(self.nu, m)
+            G2 = np.asarray(theta[self.i_g2:self.i_gamma2]).reshape(self.nu, self.nu)
+        lam2 = float(theta[-1]) if self.lam_free else None
+        return Decision(P1, P2, Y, float(theta[self.i_gamma2]), lam2, Pt, G21, G2)
+
+    def triu_selector(self, start: int, k: int) -> np.ndarray:
+        """S (k, k, n_theta) with S @ theta the symmetric matrix stored as triu at ``start``."""
+        S = np.zeros((k, k, self.n_theta))
+        iu = np.triu_indices(k)
+        cols = start + np.arange(iu[0].size)
+        S[iu[0], iu[1], cols] = 1.0
+        S[iu[1], iu[0], cols] = 1.0
+        return S
+
+
+def _sym_from_triu(v: np.ndarray, k: int) -> np.ndarray:
+    X = np.zeros((k, k))
+    X[np.triu_indices(k)] = v
+    return X + np.triu(X, 1).T
+
+
 def _layout(m: int):
-    iu = np.triu_indices(m)
-    n_p1 = iu[0].size
-    return iu, n_p1, n_p1 + 1 + m + 1  # svec(P1), P2, Y, gamma^2
+    """(triu indices of P1, entries of triu(P1), n_theta) of the continuous problem."""
+    lay = Layout(m)
+    return np.triu_indices(m), lay.n_p1, lay.n_theta
 
 
 def unpack(theta: np.ndarray, m: int):
-    """theta -> (P1, P2, Y, gamma^2)."""
-    iu, n_p1, _ = _layout(m)
-    P1 = np.zeros((m, m))
-    P1[iu] = theta[:n_p1]
-    P1 = P1 + np.triu(P1, 1).T
-    P2 = np.array([[theta[n_p1]]])
-    Y = np.asarray(theta[n_p1 + 1:n_p1 + 1 + m])
-    return P1, P2, Y, float(theta[-1])
+    """theta -> (P1, P2, Y, gamma^2) of the continuous problem."""
+    d = Layout(m).unpack(theta)
+    return d.P1, d.P2, d.Y, d.gamma2
 
 
 def affine_basis(fun, n_theta: int):
@@ -559,35 +668,39 @@ def affine_basis(fun, n_theta: int):
     return G, h
 
 
-def lmi_bases(npl: NormalisedPlant, lam: float, W: np.ndarray, lam_free: bool):
-    """NumPy bases of (24) (G24 (N, n, n, n_theta), h24) and (27) (G27, h27) in theta.
+def lmi_bases(npl: NormalisedPlant, lam: float, W: np.ndarray, lam_free: bool,
+              sampled: SampledPlant | None = None):
+    """NumPy bases of (24) (G24 (N, n, n, n_theta), h24), (27) (G27, h27) and, with ``sampled``, of
+    the sampled-data condition (Gs, hs; None otherwise) in theta; returns them with the Layout.
 
     With ``lam_free`` lambda^2 is appended to theta as its last entry.
     """
-    m = npl.n_m
-    _, _, n_theta = _layout(m)
-    if lam_free:  # lambda^2 becomes the last entry of theta
-        def f24(th):
-            P1, P2, Y, _ = unpack(th[:-1], m)
-            return lmi24(npl, P1, P2, Y, th[-1])
+    lay = Layout(npl.n_m, sampled.n if sampled is not None else 0, lam_free)
 
-        def f27(th):
-            P1, _, Y, g = unpack(th[:-1], m)
-            return lmi27(P1, Y, g, W, npl)
-        n_theta += 1
-    else:
-        def f24(th):
-            P1, P2, Y, _ = unpack(th, m)
-            return lmi24(npl, P1, P2, Y, lam**2)
+    def lam2(d: Decision):
+        return d.lam2 if lam_free else lam**2
 
-        def f27(th):
-            P1, _, Y, g = unpack(th, m)
-            return lmi27(P1, Y, g, W, npl)
-    return affine_basis(f24, n_theta) + affine_basis(f27, n_theta) + (n_theta,)
+    def f24(th):
+        d = lay.unpack(th)
+        return lmi24(npl, d.P1, d.P2, d.Y, lam2(d))
+
+    def f27(th):
+        d = lay.unpack(th)
+        return lmi27(d.P1, d.Y, d.gamma2, W, npl)
+
+    G24, h24 = affine_basis(f24, lay.n_theta)
+    G27, h27 = affine_basis(f27, lay.n_theta)
+    Gs = hs = None
+    if sampled is not None:
+        def fs(th):
+            d = lay.unpack(th)
+            return lmi_sampled(sampled, d.P1, d.Y, d.G21, d.G2, d.Pt, lam2(d))
+        Gs, hs = affine_basis(fs, lay.n_theta)
+    return G24, h24, G27, h27, Gs, hs, lay
 
 
 def lmi_problem(npl: NormalisedPlant, lam: float, W: np.ndarray, margin: float, lam_free: bool = False,
-                mode: str = "min", g_max: float | None = None) -> ConicProblem:
+                mode: str = "min", g_max: float | None = None, sampled: SampledPlant | None = None) -> ConicProblem:
     """Conic data of one phase of :func:`solve_lmi`.
 
     Parameters
@@ -600,12 +713,15 @@ def lmi_problem(npl: NormalisedPlant, lam: float, W: np.ndarray, margin: float, 
         'feasibility', decision vector [theta, t]: maximise t s.t. -(24) - t I >= 0,
         (27) - t I >= 0, P1 - t I >= 0, P2 - t >= 0, t <= 1.  Always strictly feasible; phase 1
         is feasible exactly when its optimum is >= margin.
+    sampled : SampledPlant, optional
+        Also impose the sampled-data condition (:func:`~.conditions.lmi_sampled`) at every grid
+        point, treated like (24) in every mode (Pt > 0 is implied by it).
     """
     m = npl.n_m
     n = npl.lmi_size
-    G24, h24, G27, h27, n_theta = lmi_bases(npl, lam, W, lam_free)
-    _, n_p1, _ = _layout(m)
-    i_obj = n_theta - 1  # gamma^2, or lambda^2 in diagnostic mode
+    G24, h24, G27, h27, Gs, hs, lay = lmi_bases(npl, lam, W, lam_free, sampled)
+    n_theta = lay.n_theta
+    i_obj = lay.i_obj  # gamma^2, or lambda^2 in diagnostic mode
     with_t = mode in ("centre", "feasibility")
     n_x = n_theta + (1 if with_t else 0)
 
@@ -624,7 +740,7 @@ def lmi_problem(npl: NormalisedPlant, lam: float, W: np.ndarray, margin: float, 
 
     b = ConicBuilder(n_x)
     e = np.zeros((1, n_theta))
-    e[0, n_p1] = 1.0
+    e[0, lay.i_p2] = 1.0
     b.nonneg(*strict(e, np.zeros(1), 0, mode == "feasibility"))  # P2 > 0 (22)
     if with_t:
         rows = np.zeros((2, n_x))
@@ -635,12 +751,10 @@ def lmi_problem(npl: NormalisedPlant, lam: float, W: np.ndarray, margin: float, 
         else:
             b.nonneg(rows[:1], np.array([1.0]))
     b.psd(*strict(-G24, -h24, n, with_t))  # (24) < 0 at every grid point
+    if Gs is not None and hs is not None and sampled is not None:
+        b.psd(*strict(-Gs, -hs, sampled.lmi_size, with_t))  # the sampled-data condition < 0 at every grid point
     b.psd(*strict(G27, h27, m + 1, mode == "feasibility"))  # (27) > 0
-    S = np.zeros((m, m, n_theta))  # P1 from theta
-    iu = np.triu_indices(m)
-    S[iu[0], iu[1], np.arange(n_p1)] = 1.0
-    S[iu[1], iu[0], np.arange(n_p1)] = 1.0
-    b.psd(*strict(S, np.zeros((m, m)), m, mode == "feasibility"))  # P1 > 0 (22)
+    b.psd(*strict(lay.triu_selector(0, m), np.zeros((m, m)), m, mode == "feasibility"))  # P1 > 0 (22)
     c = np.zeros(n_x)
     if with_t:
         c[-1] = -1.0
@@ -658,13 +772,15 @@ stop ('AlmostSolved')."""
 
 def solve_lmi(npl: NormalisedPlant, lam: float, W: np.ndarray, margin: float,
               lam_free: bool = False, centre: bool = True, validate: bool = True,
-              g_opt: float | None = None) -> LmiSolution:
-    """Minimise gamma^2 subject to (24) at every grid point, (27), P1 > 0, P2 > 0.
+              g_opt: float | None = None, sampled: SampledPlant | None = None) -> LmiSolution:
+    """Minimise gamma^2 subject to (24) at every grid point, (27), P1 > 0, P2 > 0 (and the
+    sampled-data condition at every grid point of ``sampled``).
 
     Parameters
     ----------
     npl : NormalisedPlant
-        Augmented plant on the design grid, normalised coordinates.
+        Augmented plant on the design grid, normalised coordinates (for a robust design: the
+        grid points of every plant of the design sample, joined).
     lam : float
         L2-gain bound lambda of (24).
     W : (n_m, n_m)
@@ -686,6 +802,9 @@ def solve_lmi(npl: NormalisedPlant, lam: float, W: np.ndarray, margin: float,
         problem in other coordinates: phase 1 is skipped and phase 2 centres under
         GAMMA2_BACKOFF x g_opt.  'numerically_unsolved' when phase 2 gives no validated point
         (the caller then solves both phases).
+    sampled : SampledPlant, optional
+        The sampled loop on the same grid points: its condition (:func:`~.conditions.lmi_sampled`)
+        is imposed with the same P1 and Y (implementation-aware synthesis).
 
     Notes
     -----
@@ -696,41 +815,43 @@ def solve_lmi(npl: NormalisedPlant, lam: float, W: np.ndarray, margin: float,
     :mod:`dea_ic_cli.design.verify` decides.
     """
     t0 = time.perf_counter()
-    m = npl.n_m
-    _, _, n_theta = _layout(m)
-    n_theta += 1 if lam_free else 0
+    lay = Layout(npl.n_m, sampled.n if sampled is not None else 0, lam_free)
+    n_theta = lay.n_theta
     attempts: list[Attempt] = []
 
-    def parts(th):
-        P1, P2, Y, g = unpack(th[:-1] if lam_free else th, m)
-        return P1, P2, Y, g, (th[-1] if lam_free else lam**2)
-
-    def worst24(th) -> float:
-        P1, P2, Y, _, lam2 = parts(th)
-        return float(np.linalg.eigvalsh(lmi24(npl, P1, P2, Y, lam2)).max())
+    def lam2(d: Decision) -> float:
+        return d.lam2 if lam_free and d.lam2 is not None else lam**2
 
     def strictly_feasible(x) -> bool:
-        """NumPy check of a candidate on the design grid: (24) < 0, (27) > 0, P1, P2 > 0."""
-        th = x[:n_theta]
-        P1, P2, Y, g, _ = parts(th)
-        return bool(worst24(th) < 0 and np.linalg.eigvalsh(lmi27(P1, Y, g, W, npl)).min() > 0
-                    and np.linalg.eigvalsh(P1).min() > 0 and P2[0, 0] > 0)
+        """NumPy check of a candidate on the design grid: (24) < 0, (27) > 0, P1, P2 > 0 (and the
+        sampled-data condition < 0)."""
+        d = lay.unpack(x[:n_theta])
+        ok = bool(np.linalg.eigvalsh(lmi24(npl, d.P1, d.P2, d.Y, lam2(d))).max() < 0
+                  and np.linalg.eigvalsh(lmi27(d.P1, d.Y, d.gamma2, W, npl)).min() > 0
+                  and np.linalg.eigvalsh(d.P1).min() > 0 and d.P2[0, 0] > 0)
+        if ok and sampled is not None:
+            assert d.G21 is not None and d.G2 is not None and d.Pt is not None  # the layout has the sampled block
+            ok = bool(np.linalg.eigvalsh(lmi_sampled(sampled, d.P1, d.Y, d.G21, d.G2, d.Pt, lam2(d))).max() < 0)
+        return ok
 
     def _solution(th) -> LmiSolution:
-        P1, P2, Y, g, lam2 = parts(th)
-        if lam_free:
-            g = float(lam2)
-        K_hat = np.linalg.solve(P1, Y)  # (32): K = Y P1^-1 (P1 symmetric)
-        return LmiSolution(SOLVED, P1, P2, Y, float(np.sqrt(max(g, 0.0))), K_hat, attempts, build_s)
+        d = lay.unpack(th)
+        g = float(d.lam2) if lam_free and d.lam2 is not None else d.gamma2
+        K_hat = np.linalg.solve(d.P1, d.Y)  # (32): K = Y P1^-1 (P1 symmetric)
+        return LmiSolution(SOLVED, d.P1, d.P2, d.Y, float(np.sqrt(max(g, 0.0))), K_hat, attempts, build_s,
+                           Pt=d.Pt, G21=d.G21, G2=d.G2)
+
+    def problem(mode="min", g_max=None):
+        return lmi_problem(npl, lam, W, margin, lam_free, mode=mode, g_max=g_max, sampled=sampled)
 
     if g_opt is not None:  # phase 2 only
-        phase2 = lmi_problem(npl, lam, W, margin, lam_free, mode="centre", g_max=GAMMA2_BACKOFF * max(g_opt, margin))
+        phase2 = problem("centre", GAMMA2_BACKOFF * max(g_opt, margin))
         build_s = time.perf_counter() - t0
         x2, _ = walk_ladder(phase2, "phase 2 (centre)", strictly_feasible, attempts)
         if x2 is None:
             return LmiSolution(UNSOLVED, None, None, None, None, None, attempts, build_s)
         return _solution(x2[:n_theta])
-    phase1 = lmi_problem(npl, lam, W, margin, lam_free)
+    phase1 = problem()
     build_s = time.perf_counter() - t0
 
     th1, out1 = walk_ladder(phase1, "phase 1 (min gamma^2)", strictly_feasible if validate else None, attempts)
@@ -738,7 +859,7 @@ def solve_lmi(npl: NormalisedPlant, lam: float, W: np.ndarray, margin: float,
         # neither a point nor a certificate: the margin-maximisation problem is always strictly
         # feasible and bounded, and its dual bounds the best margin (weak duality)
         t2 = time.perf_counter()
-        feas = lmi_problem(npl, lam, W, margin, lam_free, mode="feasibility")
+        feas = problem("feasibility")
         build_s += time.perf_counter() - t2
 
         def refute(raw) -> bool:
@@ -754,8 +875,7 @@ def solve_lmi(npl: NormalisedPlant, lam: float, W: np.ndarray, margin: float,
     th = th1
     if centre:
         t2 = time.perf_counter()
-        phase2 = lmi_problem(npl, lam, W, margin, lam_free, mode="centre",
-                             g_max=GAMMA2_BACKOFF * max(float(th1[n_theta - 1]), margin))
+        phase2 = problem("centre", GAMMA2_BACKOFF * max(float(th1[lay.i_obj]), margin))
         build_s += time.perf_counter() - t2
         x2, _ = walk_ladder(phase2, "phase 2 (centre)", strictly_feasible, attempts)
         th = x2[:n_theta] if x2 is not None else th1

@@ -598,6 +598,90 @@ def build_loop(truth: Plant, model: Plant, profile: Profile, shaping: ShapingFil
 
 
 # ---------------------------------------------------------------------------------------------
+# The sampled loop as an open loop in K (what implementation-aware synthesis designs for)
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SampledLoop:
+    """The sampled-data loop over one control period, written as a static feedback in K.
+
+    With the state reordered as xi = [x_m | x3, a, u_h, q_1..q_d] (x_m of (14) first, then the
+    viscoelastic strain, the amplifier, the held input and the delay line), the loop that
+    :func:`build_loop` ('sampled') lifts over one control period Tc is, for every K,
+
+        xi+ = (A0 - b K C_m) xi + B_f f,    z = C_z xi + D_z f,    C_m = [I 0],
+
+    exactly: the controller writes u = -K x_m of the state at the start of the period into the
+    first cell of the delay line (or straight into u_h without delay), and nothing else in the
+    period depends on K.  A0 is the loop with K = 0 and b the column that carries the new u.
+    Axis 0 = frozen point.
+
+    Attributes
+    ----------
+    y_mm : (M,)
+    A0 : (M, n, n)
+        Transition over one control period with K = 0.
+    b : (M, n)
+        Where the computed u (kV^2) enters the state.
+    B_f : (M, n)
+        The force (N) held over the period.
+    C_z : (M, n), D_z : (M,)
+        z (N) at the control sample, from the true displacement and the force (13).
+    n_m : int
+        Leading states that K acts on.
+    names : tuple of str
+        State names in the order above.
+    period_s : float
+        Tc.
+    """
+
+    y_mm: np.ndarray
+    A0: np.ndarray
+    b: np.ndarray
+    B_f: np.ndarray
+    C_z: np.ndarray
+    D_z: np.ndarray
+    n_m: int
+    names: tuple[str, ...]
+    period_s: float
+
+    @property
+    def n(self) -> int:
+        return self.A0.shape[1]
+
+    def closed(self, K: np.ndarray) -> np.ndarray:
+        """A0 - b K C_m for a physical gain K (n_m,): the transition of the loop that runs."""
+        KC = np.zeros(self.n)
+        KC[:self.n_m] = np.asarray(K, dtype=float)
+        return self.A0 - self.b[:, :, None] * KC[None, None, :]
+
+
+def sampled_loop(truth: Plant, profile: Profile, shaping: ShapingFilter, y_mm: np.ndarray,
+                 settings: LoopSettings) -> SampledLoop:
+    """The 'sampled' loop of :func:`build_loop` (amplifier included) as :class:`SampledLoop`.
+
+    Built from two lifted loops, K = 0 and K = e_0 (unit gain on x_s): A(K) is affine in K with
+    a rank-one dependence, so their difference is -b e_0^T C_m and gives b.  Both use the same
+    schedule as the certificate, so that what the synthesis designs for is what verification checks.
+    """
+    y = np.atleast_1d(np.asarray(y_mm, dtype=float))
+    n_m = 3 + profile.n_i
+    K0 = np.zeros(n_m)
+    e0 = K0.copy()
+    e0[0] = 1.0
+    l0 = build_loop(truth, truth, profile, shaping, K0, y, settings, loop=SAMPLED)
+    l1 = build_loop(truth, truth, profile, shaping, e0, y, settings, loop=SAMPLED)
+    names = l0.names
+    x_m = ["x_s"] + [f"x_i{j + 1}" for j in range(profile.n_i)] + ["x1", "x2"]  # (14)
+    order = x_m + [nm for nm in names if nm not in x_m]
+    perm = np.array([names.index(nm) for nm in order])
+    b = -(l1.A - l0.A)[:, :, names.index("x_s")]
+    A, B_f, C_z, D_z = l0.force_channel()  # one control period: one force, one z sample
+    return SampledLoop(y_mm=y, A0=l0.A[:, perm][:, :, perm], b=b[:, perm], B_f=B_f[:, perm, 0],
+                       C_z=C_z[:, 0, perm], D_z=D_z[:, 0, 0].copy(), n_m=n_m, names=tuple(order),
+                       period_s=float(l0.period_s))
+
+
+# ---------------------------------------------------------------------------------------------
 # What the checks read from a lifted loop
 # ---------------------------------------------------------------------------------------------
 def decay_rates(lm: LoopModel) -> tuple[np.ndarray, np.ndarray]:

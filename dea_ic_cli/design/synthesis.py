@@ -1,6 +1,8 @@
-"""From a parsed spec to a verified interaction-control gain: grid, augmented plant (13),
-LMI problem (24), (27), K = Y P1^-1 (32), independent verification, and optionally a refinement of
-the BMI (19)-(20) from that verified start (``design.refine``).
+"""From a parsed spec to a verified interaction-control gain: domain (explicit, or chosen by
+:mod:`.domain`), grid, augmented plant (13), LMI problem (24), (27) -- for the nominal plant or, robust,
+for every plant of the design sample, and with its sampled-data counterpart when the formulation asks
+for it --, K = Y P1^-1 (32), independent verification, and optionally a refinement of the BMI
+(19)-(20) from that verified start (``design.refine``).
 
 Outcomes (:class:`DesignStatus`): 'designed' (solved and every verification check passed),
 'infeasible' (lambda below the shaping filter's own feedthrough, decided before solving, or the
@@ -16,11 +18,13 @@ import logging
 import time
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import Any
 
 import numpy as np
 
 from ..declare import declared
-from ..model.augmented import AugmentedPlant
+from ..errors import SpecError
+from ..model.augmented import AugmentedPlant, build_augmented
 from ..model.build import (  # noqa: F401  (nominal_force_range re-exported)
     check_plant_on_domain,
     check_profile_on_domain,
@@ -39,9 +43,11 @@ from ..model.profiles import Profile
 from ..model.shaping import ShapingFilter
 from ..model.statics import Statics, static_analysis
 from ..spec import LoadedSpec
-from .conditions import Normalisation, norm_KW, normalisation_for
+from .conditions import Normalisation, NormalisedPlant, SampledPlant, norm_KW, normalisation_for
+from .domain import AUTO_MIN_MARGIN_MM, DomainChoice, DomainProblem, choose_domain, desired_core, search_limits
 from .frequency import FrequencyResponse, frozen_frequency_response
-from .lmi import INFEASIBLE, SOLVED, Attempt, solve_lmi
+from .lmi import INFEASIBLE, SOLVED, Attempt, LmiSolution, solve_lmi
+from .loop import SampledLoop, sampled_loop
 from .refine import Refinement, refine_bmi
 from .verify import Certificate, Check, Verification, VerificationSetup, verify_design
 
@@ -136,6 +142,25 @@ class Design:
     frequency: FrequencyResponse | None = field(default=None, metadata=declared(
         "-", "frozen closed-loop frequency responses of the gain (K, or the candidate): |T_fz|, achieved and "
         "desired stiffness at a few y (absent without a gain)", "(15), (18)"))
+    formulation: str = field(default="continuous", metadata=declared(
+        "-", "what the certificate imposes: 'continuous' ((24) on the frozen continuous loop) or 'sampled' ((24) "
+             "and its sampled-data counterpart at the control rate with the delay and the amplifier)"))
+    formulation_note: str = field(default="", metadata=declared(
+        "-", "why design.formulation: auto chose the formulation ('' when not auto or not needed)"))
+    Pt: np.ndarray | None = field(default=None, metadata=declared(
+        "- (solver coordinates)", "Lyapunov matrix of the sampled-data condition (formulation 'sampled'), states "
+        "[x_m, x3, a, u_h, q_1..q_d]", shape="(n, n)"))
+    G21: np.ndarray | None = field(default=None, metadata=declared(
+        "- (solver coordinates)", "lower-left block of the slack G = [[P1, 0], [G21, G2]] of the sampled-data "
+        "condition", shape="(n - n_m, n_m)"))
+    G2: np.ndarray | None = field(default=None, metadata=declared(
+        "- (solver coordinates)", "lower-right block of the slack of the sampled-data condition",
+        shape="(n - n_m, n - n_m)"))
+    design_samples: np.ndarray | None = field(default=None, metadata=declared(
+        "parameter units", "robust design: the plant parameters (axis 1, the uncertainty box's order) of every plant "
+        "(axis 0) the LMIs were imposed for besides the nominal one; absent for a nominal design", shape="(S_d, P)"))
+    domain: DomainChoice | None = field(default=None, metadata=declared(
+        "-", "how an auto design domain was chosen, with the growth log (absent for an explicit domain)"))
 
     @property
     def designed(self) -> bool:
@@ -152,7 +177,8 @@ class Design:
             return None
         yd = self.verification.y_dense_mm if self.verification is not None else self.y_grid_mm
         return Certificate(self.P1, self.P2, self.Y, self.gain, float(self.gamma), self.lam, self.W,
-                           self.normalisation, self.y_grid_mm, yd, P12=self.P12)
+                           self.normalisation, self.y_grid_mm, yd, P12=self.P12, Pt=self.Pt, G21=self.G21,
+                           G2=self.G2, design_samples=self.design_samples)
 
     @property
     def y_domain_mm(self) -> tuple[float, float]:
@@ -165,12 +191,27 @@ class Design:
         return tuple(f"kV^2/({u})" if " " in u or "/" in u else f"kV^2/{u}" for u in self.state_units)
 
 
-def grids(spec) -> tuple[np.ndarray, np.ndarray]:
-    """Design grid and verification grid (dense_factor times denser) over the domain."""
+def grids(spec, domain_mm: tuple[float, float] | None = None,
+          grid_points: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Design grid and verification grid (dense_factor times denser) over the domain: the spec's
+    explicit one, or ``domain_mm`` (an auto domain, or a trial of its search)."""
     d = spec.design
-    y = np.linspace(d.y_min_mm, d.y_max_mm, d.grid_points)
-    yd = np.linspace(d.y_min_mm, d.y_max_mm, d.grid_points * d.dense_factor)
+    if domain_mm is None:
+        if d.y_min_mm is None or d.y_max_mm is None:
+            raise ValueError("grids: an auto design domain has no grid before it is chosen; pass domain_mm")
+        domain_mm = (float(d.y_min_mm), float(d.y_max_mm))
+    n = d.grid_points if grid_points is None else int(grid_points)
+    y = np.linspace(domain_mm[0], domain_mm[1], n)
+    yd = np.linspace(domain_mm[0], domain_mm[1], n * d.dense_factor)
     return y, yd
+
+
+def explicit_domain(spec) -> tuple[float, float]:
+    """(design.y_min_mm, design.y_max_mm) of a spec with an explicit domain."""
+    d = spec.design
+    if d.y_min_mm is None or d.y_max_mm is None:
+        raise ValueError("explicit_domain: the spec's design domain is auto")
+    return float(d.y_min_mm), float(d.y_max_mm)
 
 
 def model_from_spec(loaded: LoadedSpec) -> tuple[Plant, Profile, ShapingFilter]:
@@ -178,8 +219,89 @@ def model_from_spec(loaded: LoadedSpec) -> tuple[Plant, Profile, ShapingFilter]:
     return plant_from_spec(spec.plant), profile_from_spec(spec.profile), shaping_from_spec(spec.shaping)
 
 
-def _solve_balanced(aug, norm0: Normalisation, lam, W, margin):
+REACH_TOLERANCE_MM = 0.01
+"""A domain within this of the reachable interval holds it: the interval comes from a scan of about
+1 um steps, and an auto domain's limit from another scan of the same resolution."""
+
+
+@dataclass(frozen=True)
+class ModelContext:
+    """What every design of one spec shares, whatever its domain: the model, the force range and
+    the static analysis (computed once)."""
+
+    loaded: LoadedSpec
+    plant: Plant
+    profile: Profile
+    shaping: ShapingFilter
+    f_range: tuple[float, float] | None
+    scan: tuple[float, float]
+    statics: Statics
+    fit_range_mm: tuple[float, float] | None
+
+
+def model_context(loaded: LoadedSpec) -> ModelContext:
+    """The model, the experiment's force range and the statics of ``loaded``.
+
+    The scan is :func:`~dea_ic_cli.model.build.static_scan_mm`: the physical model holds for any
+    y > 0; an identified polynomial only where it was fitted (its explicit domain, or
+    ``plant.identified.fit_range_mm`` for an auto domain).
+    """
+    spec = loaded.spec
+    plant, profile, shaping = model_from_spec(loaded)
+    fit = tuple(spec.plant.identified.fit_range_mm) if spec.plant.kind == "identified" else ()
+    fit_range = (float(fit[0]), float(fit[1])) if len(fit) == 2 else None
+    scan = static_scan_mm(spec)
+    base_dir = loaded.path.parent if loaded.path else None
+    f_range = force_range(spec, base_dir)
+    statics = statics_from_spec(spec, plant, profile, base_dir)
+    return ModelContext(loaded, plant, profile, shaping, f_range, scan, statics, fit_range)
+
+
+def _domain_warnings(ctx: ModelContext, domain_mm: tuple[float, float]) -> list[str]:
+    v_max = ctx.loaded.spec.v_max_kV
+    region, reach, f_range = ctx.statics.region, ctx.statics.reachable_mm, ctx.f_range
+    out = []
+    if region is not None and not region.ok:
+        spans = ", ".join(f"{a:.4g}-{b:.4g} N" for a, b in region.offending_ranges())
+        out.append(f"the desired profile leaves the achievable region (between the 0 V and "
+                   f"{v_max:g} kV static curves) for forces {spans}")
+    tol = REACH_TOLERANCE_MM
+    if reach is not None and f_range is not None and (reach[0] < domain_mm[0] - tol or reach[1] > domain_mm[1] + tol):
+        out.append(f"static equilibria for forces {f_range[0]:.4g}-{f_range[1]:.4g} N and u in "
+                   f"[0, {v_max**2:g}] kV^2 span y = {reach[0]:.2f}-{reach[1]:.2f} mm, beyond the design "
+                   f"domain [{domain_mm[0]:g}, {domain_mm[1]:g}] mm: the guarantees hold "
+                   f"only while y stays in the domain (simulate stops a run that leaves it)")
+    return out
+
+
+def _design_plants(setup: VerificationSetup) -> tuple[list[AugmentedPlant], list[Plant]]:
+    """The augmented plants on the design grid the LMIs are imposed for: the nominal one, and for a
+    robust design the plant at every design sample (with the plants)."""
+    plants = setup.design_plants()
+    y = setup.aug_grid.y_mm
+    augs = [setup.aug_grid] + [build_augmented(p, setup.profile, setup.shaping, y) for p in plants[1:]]
+    return augs, plants
+
+
+def _problem(norm: Normalisation, augs: list[AugmentedPlant], loops: list[SampledLoop] | None
+             ) -> tuple[NormalisedPlant, SampledPlant | None]:
+    """The joined normalised plants of every design plant (and their sampled loops)."""
+    npl = norm.apply(augs[0])
+    for a in augs[1:]:
+        npl = npl.joined(norm.apply(a))
+    spl = None
+    if loops:
+        spl = norm.apply_sampled(loops[0])
+        for lp in loops[1:]:
+            spl = spl.joined(norm.apply_sampled(lp))
+    return npl, spl
+
+
+def _solve_balanced(aug, norm0: Normalisation, lam, W, margin, loops: list[SampledLoop] | None = None):
     """Solve, rescale the solver coordinates by sqrt(diag P), centre there (exact substitution).
+
+    ``aug`` is one AugmentedPlant or a list of them (a robust design: every design plant on the
+    same grid); ``loops`` their sampled loops when the sampled-data condition is imposed.
 
     1. Phase 1 in the normalised coordinates; its answer only sets the scaling (and gamma^2), so it
        is not required to be strictly feasible.  A certified infeasibility ends here.
@@ -190,30 +312,41 @@ def _solve_balanced(aug, norm0: Normalisation, lam, W, margin):
 
     Returns (solution, normalisation it lives in, all attempts, problem-construction seconds).
     """
-    sol0 = solve_lmi(norm0.apply(aug), lam, W, margin, centre=False, validate=False)
+    augs = aug if isinstance(aug, list) else [aug]
+    n_a = augs[0].n_a
+
+    def solve(norm, **kw) -> LmiSolution:
+        npl, spl = _problem(norm, augs, loops)
+        return solve_lmi(npl, lam, W, margin, sampled=spl, **kw)
+
+    sol0 = solve(norm0, centre=False, validate=False)
     attempts = list(sol0.attempts)
     builds = [sol0.build_s]
     if sol0.outcome != SOLVED or sol0.P1 is None or sol0.P2 is None or sol0.gamma is None:
         return sol0, norm0, attempts, builds
-    d0 = np.ones(aug.n_a) if norm0.d is None else norm0.d
+    d0 = np.ones(n_a) if norm0.d is None else norm0.d
     p = np.concatenate([np.diag(sol0.P1), sol0.P2.ravel()])
     if not np.all(p > 0) or not np.all(np.isfinite(p)):
-        p = np.ones(aug.n_a)  # an unusable first answer: balance nothing
-    norm1 = norm0.balanced(d0 * np.sqrt(p))
-    npl1 = norm1.apply(aug)
-    sol1 = solve_lmi(npl1, lam, W, margin, g_opt=sol0.gamma**2)
+        p = np.ones(n_a)  # an unusable first answer: balance nothing
+    ds = None
+    if loops and sol0.Pt is not None:
+        ds0 = np.ones(sol0.Pt.shape[0] - n_a) if norm0.d_sampled is None else norm0.d_sampled
+        q = np.diag(sol0.Pt)[n_a:]
+        ds = ds0 * np.sqrt(q) if np.all(q > 0) and np.all(np.isfinite(q)) else ds0
+    norm1 = norm0.balanced(d0 * np.sqrt(p), ds)
+    sol1 = solve(norm1, g_opt=sol0.gamma**2)
     attempts += sol1.attempts
     builds.append(sol1.build_s)
     if sol1.outcome == SOLVED:
         return sol1, norm1, attempts, builds
     log.info("centring under the first gamma gave no validated point; solving both phases")
-    sol1 = solve_lmi(npl1, lam, W, margin)
+    sol1 = solve(norm1)
     attempts += sol1.attempts
     builds.append(sol1.build_s)
     if sol1.outcome in (SOLVED, INFEASIBLE):
         return sol1, norm1, attempts, builds
     log.warning("balanced re-solve ended %s; solving in the unbalanced coordinates", sol1.outcome)
-    sol0 = solve_lmi(norm0.apply(aug), lam, W, margin)
+    sol0 = solve(norm0)
     return sol0, norm0, attempts + list(sol0.attempts), builds + [sol0.build_s]
 
 
@@ -245,51 +378,153 @@ def _diagnose(aug, norm: Normalisation, lam, W, margin) -> tuple[float | None, l
     return min_lam, bad, "; ".join(parts)
 
 
+@dataclass
+class _Synthesis:
+    """One synthesis on one domain: the solve, and (when solved) its certificate and verification."""
+
+    sampled: bool
+    sol: LmiSolution
+    norm: Normalisation
+    attempts: list[Attempt]
+    builds: list[float]
+    cert: Certificate | None = None
+    ver: Verification | None = None
+    K: np.ndarray | None = None
+    K_tilde: np.ndarray | None = None
+
+    @property
+    def solved(self) -> bool:
+        return self.sol.outcome == SOLVED and self.ver is not None
+
+
+def _synthesise(setup: VerificationSetup, norm0: Normalisation, W: np.ndarray, sampled: bool) -> _Synthesis:
+    """Solve the LMIs for the design plants (with the sampled-data condition when ``sampled``) and
+    verify the answer."""
+    spec = setup.spec
+    lam, margin = spec.design.lambda_, spec.design.lmi_margin
+    augs, plants = _design_plants(setup)
+    loops = [sampled_loop(p, setup.profile, setup.shaping, setup.aug_grid.y_mm, setup.settings) for p in plants] \
+        if sampled else None
+    sol, norm, attempts, builds = _solve_balanced(augs, norm0, lam, W, margin, loops)
+    out = _Synthesis(sampled, sol, norm, attempts, builds)
+    if sol.outcome != SOLVED or sol.P1 is None or sol.P2 is None or sol.Y is None or sol.gamma is None:
+        return out
+    K_tilde = norm.gain_from_solver(np.linalg.solve(sol.P1, sol.Y))  # (32), solver coordinates
+    K = norm.gain_to_physical(K_tilde)
+    ds = setup.design_samples
+    cert = Certificate(sol.P1, sol.P2, sol.Y, K, float(sol.gamma), lam, W, norm, setup.aug_grid.y_mm,
+                       setup.aug_dense.y_mm, Pt=sol.Pt, G21=sol.G21, G2=sol.G2,
+                       design_samples=None if ds is None else ds.values)
+    out.cert, out.K, out.K_tilde = cert, K, K_tilde
+    out.ver = verify_design(setup, cert)
+    return out
+
+
+def _sampled_failures(ver: Verification) -> list[Check]:
+    return [c for c in ver.failures() if c.name.startswith("sampled-data loop")]
+
+
+def domain_problem(ctx: ModelContext) -> DomainProblem:
+    """What the auto domain's search needs from the spec (:class:`.domain.DomainProblem`)."""
+    spec = ctx.loaded.spec
+    d, f = spec.design, spec.force
+    if ctx.f_range is None:
+        raise SpecError("design.domain: auto needs the force range of the experiment, and this force input gives "
+                        "none here; allowed: design.f_min_N and design.f_max_N, or an explicit domain")
+    return DomainProblem(ctx.plant, ctx.profile, ctx.shaping, spec.v_max_kV, f.kind,
+                         (float(min(ctx.f_range)), float(max(ctx.f_range))),
+                         float(f.frequency_hz) if f.kind == "sine" else None, float(f.amplitude_N), ctx.fit_range_mm,
+                         d.search_grid_points, d.grid_points, float(d.domain_gain_limit))
+
+
+def auto_domain_bounds(loaded: LoadedSpec) -> tuple[tuple[float, float], tuple[float, str], tuple[float, str]]:
+    """Where an auto domain's search starts and how far it may grow (rules 1-3 of :mod:`.domain`),
+    without designing: (start, (lowest y_min, why), (highest y_max, why)).  Raises the SpecError
+    the design would raise (no force range, y*(f) off the actuator or where the plant or the
+    profile is not usable)."""
+    dp = domain_problem(model_context(loaded))
+    core = desired_core(dp)
+    lo, lo_why, hi, hi_why = search_limits(dp, core)
+    return (max(lo, core[0] - AUTO_MIN_MARGIN_MM), min(hi, core[1] + AUTO_MIN_MARGIN_MM)), (lo, lo_why), (hi, hi_why)
+
+
+def auto_start_domain(loaded: LoadedSpec) -> tuple[float, float]:
+    """The start domain of an auto domain's search (:func:`auto_domain_bounds`)."""
+    return auto_domain_bounds(loaded)[0]
+
+
 def design_from_spec(loaded: LoadedSpec) -> Design:
     """Run the whole synthesis of Sec. III-D/E for ``loaded`` and verify the answer.
 
     The result also keeps the profile and shaping filter it was made for and the frozen
     closed-loop frequency responses of its gain (:mod:`.frequency`).
     """
-    d = _synthesise(loaded)
+    d = _design(loaded)
     plant, profile, shaping = model_from_spec(loaded)
     freq = None if d.gain is None else frozen_frequency_response(plant, profile, shaping, d.gain, d.y_domain_mm)
     return dataclasses.replace(d, profile=profile, shaping=shaping, frequency=freq)
 
 
-def _synthesise(loaded: LoadedSpec) -> Design:
+def _design(loaded: LoadedSpec) -> Design:
+    """The synthesis of :func:`design_from_spec`, on an explicit or an auto domain.
+
+    An explicit domain is designed once; an auto domain is chosen by :func:`.domain.choose_domain`
+    (each trial is a design and a verification on ``design.search_grid_points``) and the final
+    design uses ``design.grid_points``.
+    """
     t0 = time.perf_counter()
     spec = loaded.spec
-    plant, profile, shaping = model_from_spec(loaded)
-    y, yd = grids(spec)
+    ctx = model_context(loaded)
+    d = spec.design
+    if d.domain == "explicit":
+        return design_on_domain(ctx, explicit_domain(spec), d.grid_points, refine=d.refine, t0=t0)
+    dp = domain_problem(ctx)
+
+    def trial(domain, n):
+        return design_on_domain(ctx, domain, n, refine=d.refine and n == d.grid_points)
+
+    choice, final = choose_domain(dp, trial)
+    warnings = list(final.warnings)
+    if final.designed and not choice.holds_transients:
+        warnings.append(f"auto domain: the predicted transients ({choice.required_min_mm:.3g}-{choice.required_max_mm:.3g}"
+                        f" mm with margin) reach beyond the chosen domain {choice.y_min_mm:.3g}-{choice.y_max_mm:.3g} mm, "
+                        f"which the certificate did not let grow further: a run may leave it")
+    timings = dict(final.timings_s)
+    timings["domain"] = choice.search_s
+    timings["total"] = time.perf_counter() - t0
+    advice = final.advice
+    if not final.designed:
+        advice = (f"no auto domain passes: {choice.stop_min}" + (f". {advice}" if advice else "")
+                  + "; or give an explicit domain (design.y_min_mm / y_max_mm)")
+    return dataclasses.replace(final, domain=choice, warnings=tuple(warnings), timings_s=timings, advice=advice)
+
+
+def design_on_domain(ctx: ModelContext, domain_mm: tuple[float, float], grid_points: int, refine: bool = False,
+                     t0: float | None = None) -> Design:
+    """Synthesise and verify on one domain (:func:`design_from_spec` for an explicit domain, each
+    trial of an auto domain's search).
+
+    ``design.formulation``: 'continuous' solves (24), 'sampled' (24) with the sampled-data
+    condition; 'auto' solves (24) and, when that gain fails a sampled-data check, solves again with
+    the sampled-data condition and keeps that design if it solves.
+    """
+    t0 = time.perf_counter() if t0 is None else t0
+    spec = ctx.loaded.spec
+    plant, profile, shaping = ctx.plant, ctx.profile, ctx.shaping
+    y, yd = grids(spec, domain_mm, grid_points)
     check_plant_on_domain(plant, yd)
     check_profile_on_domain(profile, yd)
     lam, margin, v_max = spec.design.lambda_, spec.design.lmi_margin, spec.v_max_kV
+    warnings = _domain_warnings(ctx, (float(y[0]), float(y[-1])))
+    statics = ctx.statics
 
-    warnings: list[str] = []
-    # the physical model holds for any y > 0; an identified polynomial only where it was fitted
-    scan = static_scan_mm(spec)
-    base_dir = loaded.path.parent if loaded.path else None
-    f_range = force_range(spec, base_dir)
-    statics = statics_from_spec(spec, plant, profile, base_dir)
-    region, reach = statics.region, statics.reachable_mm
-    if region is not None and not region.ok:
-        spans = ", ".join(f"{a:.4g}-{b:.4g} N" for a, b in region.offending_ranges())
-        warnings.append(f"the desired profile leaves the achievable region (between the 0 V and "
-                        f"{v_max:g} kV static curves) for forces {spans}")
-    if reach is not None and f_range is not None and (reach[0] < spec.design.y_min_mm
-                                                      or reach[1] > spec.design.y_max_mm):
-        warnings.append(f"static equilibria for forces {f_range[0]:.4g}-{f_range[1]:.4g} N and u in "
-                        f"[0, {v_max**2:g}] kV^2 span y = {reach[0]:.2f}-{reach[1]:.2f} mm, beyond the design "
-                        f"domain [{spec.design.y_min_mm:g}, {spec.design.y_max_mm:g}] mm: the guarantees hold "
-                        f"only while y stays in the domain (simulate stops a run that leaves it)")
-
-    setup = VerificationSetup.from_spec(spec, plant, profile, shaping, y, yd, f_range)
+    setup = VerificationSetup.from_spec(spec, plant, profile, shaping, y, yd, ctx.f_range)
     aug, aug_dense = setup.aug_grid, setup.aug_dense
     W = weight_matrix(spec, aug.n_m)
     norm0 = normalisation_for(aug, plant, profile, shaping, v_max)
     structural = structural_infeasibility(aug_dense, lam)
     t_model = time.perf_counter()
+    formulation = spec.design.formulation
     if structural is not None:  # decided without a solver: every grid point is infeasible on its own
         return Design(status=DesignStatus.INFEASIBLE, K=None, K_tilde=None, gamma=None, norm_KW=None, P1=None,
                       P2=None, Y=None, verification=None, lam=lam, W=W, normalisation=norm0, y_grid_mm=y, aug=aug,
@@ -297,51 +532,78 @@ def _synthesise(loaded: LoadedSpec) -> Design:
                       state_names=aug.state_names[:aug.n_m], state_units=aug.state_units[:aug.n_m],
                       timings_s=dict(model=t_model - t0, build=0.0, compile=0.0, solver=0.0, solve=0.0, verify=0.0,
                                      refine=0.0, total=time.perf_counter() - t0),
-                      advice=structural[1], infeasible_points_mm=tuple(float(v) for v in y))
-    sol, norm, attempts, builds = _solve_balanced(aug, norm0, lam, W, margin)
-    t_solve = time.perf_counter()
-
-    common = dict(lam=lam, W=W, normalisation=norm, y_grid_mm=y, aug=aug, attempts=tuple(attempts),
+                      advice=structural[1], infeasible_points_mm=tuple(float(v) for v in y),
+                      formulation="sampled" if formulation == "sampled" else "continuous")
+    runs = [_synthesise(setup, norm0, W, sampled=formulation == "sampled")]
+    note = ""
+    if formulation == "auto" and runs[0].solved and runs[0].ver is not None and _sampled_failures(runs[0].ver):
+        failed = _sampled_failures(runs[0].ver)[0].describe().replace(" -> FAILED", "")
+        second = _synthesise(setup, norm0, W, sampled=True)
+        runs.append(second)
+        if second.solved:
+            note = (f"the continuous design failed the sampled-data check ({failed}): designed again with the "
+                    f"sampled-data condition at {setup.settings.control_rate_hz:g} Hz with "
+                    f"{setup.settings.control_delay_samples} period(s) of delay")
+        else:
+            note = (f"the continuous design failed the sampled-data check ({failed}), and the sampled-data "
+                    f"formulation is {second.sol.outcome.replace('_', ' ')} on this domain")
+    chosen = runs[-1] if runs[-1].solved else runs[0]
+    attempts = [a for r in runs for a in r.attempts]
+    builds = [b for r in runs for b in r.builds]
+    sol, norm = chosen.sol, chosen.norm
+    common: dict[str, Any] = dict(lam=lam, W=W, normalisation=norm, y_grid_mm=y, aug=aug, attempts=tuple(attempts),
                   warnings=tuple(warnings), statics=statics,
-                  state_names=aug.state_names[:aug.n_m], state_units=aug.state_units[:aug.n_m])
+                  state_names=aug.state_names[:aug.n_m], state_units=aug.state_units[:aug.n_m],
+                  formulation="sampled" if chosen.sampled else "continuous", formulation_note=note,
+                  design_samples=None if setup.design_samples is None else setup.design_samples.values)
+    verify_s = float(sum(r.ver.timings_s.get("total", 0.0) for r in runs if r.ver is not None))
 
-    def timings(verify_s: float, refine_s: float = 0.0) -> dict[str, float]:
+    def timings(refine_s: float = 0.0) -> dict[str, float]:
         return dict(model=t_model - t0, build=float(sum(builds)),
                     compile=float(np.nansum([a.compile_s for a in attempts])),
                     solver=float(np.nansum([a.solver_s for a in attempts])),
                     solve=float(sum(a.solve_s for a in attempts)),
                     verify=verify_s, refine=refine_s, total=time.perf_counter() - t0)
-    if sol.outcome != SOLVED or sol.P1 is None or sol.P2 is None or sol.Y is None or sol.gamma is None:
+    if not chosen.solved or chosen.cert is None or chosen.ver is None or sol.gamma is None:
         if sol.outcome == INFEASIBLE:
-            min_lam, bad, advice = _diagnose(aug, norm0, lam, W, margin)
+            bad: list[float]
+            if chosen.sampled:
+                min_lam, bad = None, []
+                advice = (f"the sampled-data condition at {setup.settings.control_rate_hz:g} Hz with "
+                          f"{setup.settings.control_delay_samples} period(s) of delay cannot hold together with (24) "
+                          f"on this domain: narrow the domain, lower shaping.omega_k_rad_per_s, raise design.lambda, "
+                          f"or raise simulation.control_rate_hz")
+            else:
+                min_lam, bad, advice = _diagnose(aug, norm0, lam, W, margin)
         else:
             min_lam, bad = None, []
             tried = "; ".join(f"{a.solver} [{a.settings}] -> {a.status}" for a in attempts)
             advice = (f"no solver reached an answer (tried: {tried}); try a coarser or finer grid "
                       f"(design.grid_points), a narrower domain, or a larger design.lmi_margin")
-        return Design(status=DesignStatus(sol.outcome), K=None, K_tilde=None, gamma=None, norm_KW=None, P1=None, P2=None,
-                      Y=None, verification=None, timings_s=timings(0.0), advice=advice, min_lambda=min_lam,
+        return Design(status=DesignStatus(sol.outcome), K=None, K_tilde=None, gamma=None, norm_KW=None, P1=None,
+                      P2=None, Y=None, verification=None, timings_s=timings(), advice=advice, min_lambda=min_lam,
                       infeasible_points_mm=tuple(bad), **common)
 
-    K_tilde = norm.gain_from_solver(np.linalg.solve(sol.P1, sol.Y))  # (32), solver coordinates
-    K = norm.gain_to_physical(K_tilde)
-    cert = Certificate(sol.P1, sol.P2, sol.Y, K, float(sol.gamma), lam, W, norm, y, yd)
-    ver = verify_design(setup, cert)
-    t_ver = time.perf_counter()
+    ver, cert, K, K_tilde = chosen.ver, chosen.cert, chosen.K, chosen.K_tilde
+    assert K is not None and K_tilde is not None  # a solved synthesis has its gain
     status = DESIGNED if ver.passed else VERIFICATION_FAILED
     advice = "" if ver.passed else advice_for(ver, setup)
-    result = dict(K=K if ver.passed else None, K_candidate=None if ver.passed else K, K_tilde=K_tilde,
-                  gamma=sol.gamma, norm_KW=norm_KW(K_tilde, W), P1=sol.P1, P2=sol.P2, Y=sol.Y, verification=ver)
+    if not ver.passed and note:
+        advice += f". Formulation (auto): {note}"
+    result: dict[str, Any] = dict(K=K if ver.passed else None, K_candidate=None if ver.passed else K, K_tilde=K_tilde,
+                  gamma=sol.gamma, norm_KW=norm_KW(K_tilde, W), P1=sol.P1, P2=sol.P2, Y=sol.Y, verification=ver,
+                  Pt=sol.Pt, G21=sol.G21, G2=sol.G2)
     refinement = None
-    if ver.passed and spec.design.refine:
+    t_ver = time.perf_counter()
+    if ver.passed and refine:
         refinement = refine_design(setup, cert)
         if refinement.improved:
             result.update(refined_result(refinement, cert))
     t_ref = time.perf_counter()
     worst_statics, worst_label, worst_warnings = _worst_plant_statics(setup, result["verification"], profile,
-                                                                      f_range, v_max, scan)
+                                                                      ctx.f_range, v_max, ctx.scan)
     common["warnings"] = tuple(warnings) + worst_warnings
-    return Design(status=status, timings_s=timings(t_ver - t_solve, t_ref - t_ver), advice=advice,
+    return Design(status=status, timings_s=timings(t_ref - t_ver), advice=advice,
                   worst_statics=worst_statics, worst_plant_label=worst_label, refinement=refinement,
                   **result, **common)
 
@@ -383,7 +645,8 @@ def refined_result(r: Refinement, cert: Certificate) -> dict:
     norm = cert.normalisation
     K_tilde = norm.gain_from_solver(r.K_hat)
     return dict(K=norm.gain_to_physical(K_tilde), K_tilde=K_tilde, gamma=r.gamma, norm_KW=norm_KW(K_tilde, cert.W),
-                P1=P1, P2=r.P[m:, m:], Y=r.K_hat @ P1, P12=r.P[:m, m:], verification=r.verification)
+                P1=P1, P2=r.P[m:, m:], Y=r.K_hat @ P1, P12=r.P[:m, m:], verification=r.verification,
+                Pt=None, G21=None, G2=None)  # the refined certificate is (19) alone; the loops are verified
 
 
 def structural_infeasibility(aug_dense: AugmentedPlant, lam: float) -> tuple[float, str] | None:
@@ -522,11 +785,19 @@ def reverify(loaded: LoadedSpec, certificate: Certificate, uncertainty: bool = T
     """
     spec = loaded.spec
     plant, profile, shaping = model_from_spec(loaded)
-    y, yd = grids(spec)
+    c = certificate
+    if spec.design.domain == "explicit":
+        y, yd = grids(spec)
+    else:  # an auto domain: the ends the design chose, the spec's grid
+        y_c = np.asarray(c.y_grid_mm, dtype=float)
+        y, yd = grids(spec, (float(y_c[0]), float(y_c[-1])), y_c.size)
     setup = VerificationSetup.from_spec(spec, plant, profile, shaping, y, yd,
                                         force_range(spec, loaded.path.parent if loaded.path else None))
-    c = certificate
+
+    def arr(a):
+        return None if a is None else np.asarray(a, dtype=float)
     cert = Certificate(np.asarray(c.P1, dtype=float), np.asarray(c.P2, dtype=float), np.asarray(c.Y, dtype=float),
                        np.asarray(c.K, dtype=float), float(c.gamma), float(c.lam), np.asarray(c.W, dtype=float),
-                       c.normalisation, y, yd, P12=None if c.P12 is None else np.asarray(c.P12, dtype=float))
+                       c.normalisation, y, yd, P12=arr(c.P12), Pt=arr(c.Pt), G21=arr(c.G21), G2=arr(c.G2),
+                       design_samples=arr(c.design_samples))
     return verify_design(setup, cert, uncertainty=uncertainty)

@@ -54,8 +54,8 @@ from ..model.profiles import Profile
 from ..model.shaping import ShapingFilter
 from ..model.uncertainty import PlantSample, box_from_spec, plant_at, sample_box, spearman
 from ..spec import Spec
-from .conditions import Normalisation, NormalisedPlant, bmi19, lmi24, lmi27
-from .loop import RIG, SAMPLED, LoopSettings, build_loop, decay_rates, hinf_force_to_z, loop_noise
+from .conditions import Normalisation, NormalisedPlant, bmi19, lmi24, lmi27, lmi_sampled
+from .loop import RIG, SAMPLED, LoopSettings, build_loop, decay_rates, hinf_force_to_z, loop_noise, sampled_loop
 from .norms import HINF_REL_TOL, hinf_norm, hinf_norm_batch  # noqa: F401  (hinf_norm re-exported)
 from .operating import (
     OP_DOMAIN_TOL_MM,
@@ -92,6 +92,10 @@ less than 0.3 % of the time and the rest of the range is left to the commanded m
 SENSING_NOISE_POINTS = 9
 """Displacements at which the self-sensing noise is measured (spread over the dense grid and
 interpolated linearly between them)."""
+
+DESIGN_SEED_OFFSET = 1
+"""The robust design's space-filling plant samples are drawn with ``uncertainty.seed`` + 1, so
+that they differ from the verification's (the vertices are common to both)."""
 
 UNCERTAIN_METRICS = ("spectral_abscissa", "hinf", "sampled_decay", "sampled_hinf", "rig_decay", "u_noise_fraction")
 """Per-plant-sample quantities of the uncertainty checks on the dense grid (order of the uncertain_* arrays);
@@ -141,6 +145,13 @@ class Certificate:
     P12 : (n_m, 1) or None
         Off-diagonal block of the full P of (19) of a refined design (:func:`full_lyapunov`);
         None for the block-diagonal certificate (22).  With it, gamma bounds ||K~ W|| by (20).
+    Pt, G21, G2 : arrays or None
+        The sampled-data certificate (:func:`~.conditions.lmi_sampled`) of an implementation-aware
+        design (formulation 'sampled'), with the same P1 and Y; None otherwise.
+    design_samples : (S_d, P) or None
+        Parameter values of the plants a robust design imposed (24) (and the sampled condition)
+        for besides the nominal one, in the order of the spec's uncertainty box; None for a
+        nominal design.
     """
 
     P1: np.ndarray
@@ -154,6 +165,15 @@ class Certificate:
     y_grid_mm: np.ndarray
     y_dense_mm: np.ndarray
     P12: np.ndarray | None = None
+    Pt: np.ndarray | None = None
+    G21: np.ndarray | None = None
+    G2: np.ndarray | None = None
+    design_samples: np.ndarray | None = None
+
+    @property
+    def sampled(self) -> bool:
+        """The certificate includes the sampled-data condition."""
+        return self.Pt is not None and self.G21 is not None and self.G2 is not None
 
     @property
     def refined(self) -> bool:
@@ -303,6 +323,7 @@ class VerificationSetup:
     spec: Spec
     samples: PlantSample | None = None
     f_range_N: tuple[float, float] | None = None
+    design_samples: PlantSample | None = None
 
     @property
     def y_domain_mm(self) -> tuple[float, float]:
@@ -312,14 +333,34 @@ class VerificationSetup:
     @classmethod
     def from_spec(cls, spec, plant: Plant, profile: Profile, shaping: ShapingFilter, y_grid_mm: np.ndarray,
                   y_dense_mm: np.ndarray, f_range_N: tuple[float, float] | None = None) -> VerificationSetup:
+        """``samples`` is the verification sample of the spec's box (vertices and ``samples``
+        space-filling points, seed ``seed``); ``design_samples`` the robust design's (vertices and
+        ``design_samples`` points, seed ``seed + 1``), None for a nominal design."""
         box = box_from_spec(spec)
-        samples = None
+        samples = design = None
         if box is not None:
             u = spec.uncertainty
             samples = sample_box(box, u.samples, u.max_vertices, u.seed)
+            if u.design == "robust":
+                design = sample_box(box, u.design_samples, u.max_vertices, u.seed + DESIGN_SEED_OFFSET)
         return cls(plant, profile, shaping, build_augmented(plant, profile, shaping, y_grid_mm),
                    build_augmented(plant, profile, shaping, y_dense_mm), LoopSettings.from_spec(spec), spec, samples,
-                   None if f_range_N is None else (float(min(f_range_N)), float(max(f_range_N))))
+                   None if f_range_N is None else (float(min(f_range_N)), float(max(f_range_N))), design)
+
+    def design_plants(self, values: np.ndarray | None = None) -> list[Plant]:
+        """The nominal plant and, for a robust design, the plant at every design sample (or at the
+        rows of ``values``)."""
+        out = [self.plant]
+        box = None if self.design_samples is None else self.design_samples.box
+        if values is None and self.design_samples is not None:
+            values = self.design_samples.values
+        if values is not None and len(values):
+            if box is None:
+                box = box_from_spec(self.spec)
+            if box is None:
+                raise ValueError("design samples given for a spec without an uncertainty box")
+            out += [plant_at(self.plant, box, v) for v in np.atleast_2d(values)]
+        return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -358,6 +399,62 @@ def lyapunov_checks(cert: Certificate, npg: NormalisedPlant) -> list[Check]:
     l27 = float(np.linalg.eigvalsh(lmi27(P1, Y, float(cert.gamma)**2, np.asarray(cert.W, dtype=float), npg)).min())
     return [Check("P1 min eigenvalue (22)", p1, ">", 0.0, p1 > 0), Check("P2 min eigenvalue (22)", p2, ">", 0.0, p2 > 0),
             Check("LMI (27) min eigenvalue", l27, ">", 0.0, l27 > 0)]
+
+
+def sampled_certificate_checks(setup: VerificationSetup, cert: Certificate) -> list[Check]:
+    """The sampled-data condition (:func:`~.conditions.lmi_sampled`) of an implementation-aware
+    certificate at the design grid and the dense grid (its Lyapunov matrix Pt and slack are one for
+    the whole domain, so the dense points are checked with the same ones), for the nominal plant;
+    for a robust design also at the design grid of every design plant."""
+    norm = cert.normalisation
+    P1, Y = np.asarray(cert.P1, dtype=float), np.asarray(cert.Y, dtype=float)
+    Pt, G21, G2 = (np.asarray(a, dtype=float) for a in (cert.Pt, cert.G21, cert.G2))
+    lam2 = float(cert.lam) ** 2
+    s = setup
+
+    def worst(plant, y):
+        spl = norm.apply_sampled(sampled_loop(plant, s.profile, s.shaping, y, s.settings))
+        e = np.linalg.eigvalsh(lmi_sampled(spl, P1, Y, G21, G2, Pt, lam2)).max(axis=1)
+        k = int(np.argmax(e))
+        return float(e[k]), float(y[k])
+
+    out = []
+    y_grid, y_dense = s.aug_grid.y_mm, s.aug_dense.y_mm
+    for label, y in (("design grid", y_grid), (f"dense grid ({y_dense.size} points)", y_dense)):
+        v, w = worst(s.plant, y)
+        out.append(Check(f"sampled-data LMI (extended, delta form) max eigenvalue, {label}", v, "<", 0.0,
+                         bool(v < 0), w))
+    if cert.design_samples is not None and len(cert.design_samples):
+        vals = [worst(p, y_grid) for p in s.design_plants(cert.design_samples)[1:]]
+        j = int(np.argmax([v for v, _ in vals]))
+        v, w = vals[j]
+        out.append(Check(f"sampled-data LMI max eigenvalue, design grid x {len(vals)} design plant samples", v, "<",
+                         0.0, bool(v < 0), w))
+    return out
+
+
+def robust_certificate_checks(setup: VerificationSetup, cert: Certificate) -> list[Check]:
+    """(24) -- or (19) -- at the design grid of every plant of a robust design's sample."""
+    if cert.design_samples is None or not len(cert.design_samples):
+        return []
+    norm = cert.normalisation
+    P1, P2, Y = (np.asarray(a, dtype=float) for a in (cert.P1, cert.P2, cert.Y))
+    lam2 = float(cert.lam) ** 2
+    y = setup.aug_grid.y_mm
+    worst, where = -np.inf, float("nan")
+    for p in setup.design_plants(cert.design_samples)[1:]:
+        npl = norm.apply(build_augmented(p, setup.profile, setup.shaping, y))
+        if cert.P12 is None:
+            e = np.linalg.eigvalsh(lmi24(npl, P1, P2, Y, lam2)).max(axis=1)
+        else:
+            e = np.linalg.eigvalsh(bmi19(npl, full_lyapunov(P1, P2, cert.P12), np.linalg.solve(P1, Y), lam2)).max(axis=1)
+        k = int(np.argmax(e))
+        if e[k] > worst:
+            worst, where = float(e[k]), float(y[k])
+    label = "BMI (19)" if cert.P12 is not None else "LMI (24)"
+    S = len(cert.design_samples)
+    return [Check(f"{label} max eigenvalue, design grid x {S} design plant samples", worst, "<", 0.0,
+                  bool(worst < 0), where)]
 
 
 def certificate_checks(cert: Certificate, npg: NormalisedPlant, npd: NormalisedPlant, y_grid: np.ndarray,
@@ -696,6 +793,9 @@ def verify_design(setup: VerificationSetup, cert: Certificate, uncertainty: bool
     K = np.asarray(cert.K, dtype=float)
     lam = float(cert.lam)
     checks, e_dense, e_grid = certificate_checks(cert, npg, npd, aug_grid.y_mm, aug_dense.y_mm)
+    checks += robust_certificate_checks(setup, cert)
+    if cert.sampled:
+        checks += sampled_certificate_checks(setup, cert)
     c32, K32 = check_certified_gain(cert)
     checks.append(c32)
 

@@ -73,8 +73,13 @@ def probe_headroom(probe_amplitude_V: float, v_max_kV: float) -> float:
 
 
 def static_scan_mm(spec: Spec) -> tuple[float, float]:
-    """The y range of the static analysis (REFERENCE_SCAN_MM or the identified plant's domain)."""
+    """The y range of the static analysis: REFERENCE_SCAN_MM (widened to an explicit design
+    domain) for the physical plant; for an identified plant its explicit domain, or with an auto
+    domain its fitted range (``plant.identified.fit_range_mm``, else REFERENCE_SCAN_MM)."""
     d = spec.design
+    if d.y_min_mm is None or d.y_max_mm is None:  # design.domain: auto
+        fit = tuple(spec.plant.identified.fit_range_mm) if spec.plant.kind == "identified" else ()
+        return (float(fit[0]), float(fit[1])) if len(fit) == 2 else REFERENCE_SCAN_MM
     if spec.plant.kind == "identified":
         return d.y_min_mm, d.y_max_mm
     return min(REFERENCE_SCAN_MM[0], d.y_min_mm), max(REFERENCE_SCAN_MM[1], d.y_max_mm)

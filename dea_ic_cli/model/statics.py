@@ -327,3 +327,4 @@ def static_analysis(plant: Plant, profile: Profile, v_max_kV: float, scan_mm: tu
         force_windows_N=force_windows(plant, profile, 0.0, v_max_kV, scan_mm),
         usable_force_windows_N=force_windows(plant, profile, usable[0], usable[1], scan_mm),
     )
+

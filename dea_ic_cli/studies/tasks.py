@@ -160,7 +160,9 @@ class _Nominal:
 
 
 @lru_cache(maxsize=4)
-def _nominal(spec_text: str, spec_path: str) -> _Nominal:
+def _nominal(spec_text: str, spec_path: str, y_domain_mm: tuple[float, float]) -> _Nominal:
+    """The nominal model and its verification setup on the stored design's domain (an auto domain
+    is the one the design chose)."""
     from ..design.synthesis import grids, model_from_spec
     from ..design.verify import VerificationSetup
     from ..model.build import force_range
@@ -168,20 +170,20 @@ def _nominal(spec_text: str, spec_path: str) -> _Nominal:
 
     loaded = parse_spec(spec_text, Path(spec_path) if spec_path else None)
     plant, profile, shaping = model_from_spec(loaded)
-    y, yd = grids(loaded.spec)
+    y, yd = grids(loaded.spec, (float(y_domain_mm[0]), float(y_domain_mm[1])))
     f_range = force_range(loaded.spec, _base_dir(spec_path))
     return _Nominal(loaded, plant, profile, shaping,
                     VerificationSetup.from_spec(loaded.spec, plant, profile, shaping, y, yd, f_range))
 
 
 @lru_cache(maxsize=32)
-def _sensing_noise(spec_text: str, spec_path: str, sensing, rig, v_max_kV: float):
+def _sensing_noise(spec_text: str, spec_path: str, y_domain_mm: tuple[float, float], sensing, rig, v_max_kV: float):
     """Self-sensing noise of the nominal plant with these sensing and rig sections (the noise
     levels and the amplifier are the truth's)."""
     from ..design.verify import SENSING_NOISE_POINTS
     from ..sensing.linear import measure_sensing_noise
 
-    nom = _nominal(spec_text, spec_path)
+    nom = _nominal(spec_text, spec_path, y_domain_mm)
     yd = nom.verification.aug_dense.y_mm
     return measure_sensing_noise(nom.plant, np.linspace(yd.min(), yd.max(), SENSING_NOISE_POINTS), sensing, rig,
                                  nom.loaded.spec.simulation, v_max_kV)
@@ -220,7 +222,7 @@ def run_montecarlo_sample(task: MonteCarloTask) -> dict[str, Any]:
         from ..model.build import plant_from_spec
         from ..spec import override_text, parse_spec
 
-        nom = _nominal(task.spec_text, task.spec_path)
+        nom = _nominal(task.spec_text, task.spec_path, tuple(task.y_domain_mm))
         truth_loaded = parse_spec(override_text(task.spec_text, task.overrides),
                                   Path(task.spec_path) if task.spec_path else None)
         truth = plant_from_spec(truth_loaded.spec.plant)
@@ -242,7 +244,7 @@ def _certificate(task: MonteCarloTask, nom: _Nominal, truth_loaded, truth) -> di
     try:
         ts = truth_loaded.spec
         setup = dataclasses.replace(nom.verification, settings=LoopSettings.from_spec(ts))
-        noise = _sensing_noise(task.spec_text, task.spec_path, ts.sensing, ts.rig, ts.v_max_kV)
+        noise = _sensing_noise(task.spec_text, task.spec_path, tuple(task.y_domain_mm), ts.sensing, ts.rig, ts.v_max_kV)
         grid = nom.verification.aug_grid.y_mm if task.certificate == "design" else None
         checks = plant_checks(setup, np.asarray(task.K), truth, task.lam, task.decay_limit_per_s, noise, y_mm=grid)
     except Exception as exc:
