@@ -39,6 +39,7 @@ bench: $(STAMP)  ## design, simulation, verification and study benchmarks -> ben
 	$(BIN)/python benchmarks/bench_design.py
 	$(BIN)/python benchmarks/bench_sim.py
 	$(BIN)/python benchmarks/bench_verify.py
+	$(BIN)/python benchmarks/auto_domain.py
 	$(BIN)/python benchmarks/bench_studies.py
 
 all: $(STAMP)  ## design -> simulate -> report every spec in specs/ (skips up-to-date results)
