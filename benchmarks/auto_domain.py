@@ -8,7 +8,7 @@ integral gain on x_s in kV^2/(mm s)), the formulation, whether every check passe
 time; per run: status, in domain, RMS e_i, the worst settling time after an AM step or force step
 and, for the mass-spring-damper profiles, the displacement spike (the peak |e_i| after a step).
 
-Then (``robust``) fig10a with C10 and E_v +-10 %: the nominal and the robust design, K, gamma,
+Then (``robust``) fig10a over two plant boxes: the nominal and the robust design, K, gamma,
 the box's verification, the rig run on the nominal plant and on the worst-case plant of the
 verification as the truth; and (``formulation``) the continuous and the sampled-data formulation
 on fig8a, fig8b and fig10a's shipped domains.
@@ -87,8 +87,10 @@ def row(name: str, label: str, loaded, dynamic: bool) -> tuple[str, dict]:
     return line, dict(K=np.asarray(d.K).tolist())
 
 
-ROBUST_BOX = {"parameters": {"C10_MPa": "10%", "E_v_MPa": "10%"}}
-"""The box of the robust comparison: C10 and E_v +-10 % (vertices and the default samples)."""
+ROBUST_BOXES = ({"parameters": {"F_n_N": "3%", "E_v_MPa": "10%"}}, {"parameters": {"C10_MPa": "10%", "E_v_MPa": "10%"}})
+"""The boxes of the robust comparison (vertices and the default samples): F_n +-3 % and E_v +-10 %,
+where the nominal gain fails the continuous loop of a sampled plant; C10 and E_v +-10 %, where the
+softer membrane cannot hold the loop's equilibrium inside the actuation range for any gain."""
 
 
 def with_sections(text: str, **sections) -> str:
@@ -99,17 +101,25 @@ def with_sections(text: str, **sections) -> str:
 
 
 def robust_table(name: str = "fig10a") -> list[str]:
-    """Nominal against robust design over ROBUST_BOX: K, gamma, the box's verification, and the rig
+    out: list[str] = []
+    for box in ROBUST_BOXES:
+        out += robust_rows(name, box) + [""]
+    return out
+
+
+def robust_rows(name: str, box: dict) -> list[str]:
+    """Nominal against robust design over ``box``: K, gamma, the box's verification, and the rig
     run on the nominal plant and on the verification's worst-case plant."""
     from dea_ic_cli.model.uncertainty import box_from_spec, plant_at
 
     p = ROOT / "specs" / f"{name}.yaml"
     text = load_spec(p).text
-    out = [f"{name}, C10_MPa and E_v_MPa +-10 %:", "",
+    what = ", ".join(f"{k} +-{v}" for k, v in box["parameters"].items())
+    out = [f"{name}, {what}:", "",
            "| design | K | gamma | norm K~W | verified over the box | design s | rig on the nominal plant: RMS e_i (um), "
            "worst settling (s), spike (um) | rig on the worst-case plant |", "|---|---|---|---|---|---|---|---|"]
     for mode in ("nominal", "robust"):
-        loaded = parse_spec(with_sections(text, uncertainty={**ROBUST_BOX, "design": mode}), p)
+        loaded = parse_spec(with_sections(text, uncertainty={**box, "design": mode}), p)
         t0 = time.perf_counter()
         d = design_from_spec(loaded)
         wall = time.perf_counter() - t0

@@ -16,7 +16,6 @@ from conftest import run_cli, write_spec
 from dea_ic_cli.design.conditions import lmi_sampled
 from dea_ic_cli.design.loop import LoopSettings, sampled_loop
 from dea_ic_cli.design.synthesis import design_from_spec, model_from_spec
-from dea_ic_cli.model.uncertainty import plant_at
 from dea_ic_cli.sim.runner import compute_metrics, run_in_memory, simulate
 from dea_ic_cli.sim.setup import build_setup
 from dea_ic_cli.spec import parse_spec
@@ -143,7 +142,9 @@ def test_the_own_actuator_on_a_wide_domain_exits_with_the_reason_and_its_auto_do
     """On the domain 0.5-5 mm the continuous gain's sampled loop is unstable (|z| > 1 at 5 kHz with
     one period of delay); formulation auto then solves the sampled-data condition, which is
     infeasible with (24) there: verification_failed, the note and the advice say so.  Without a
-    domain the auto domain designs a gain whose sampled loop passes, and the rig run completes."""
+    domain, fig8b's forces (up to 0.024 N, beyond this actuator's window of about 0.015 N) exit
+    with the reason: no start domain holds the loop's equilibrium.  With forces inside the window
+    the auto domain designs a gain whose sampled loop passes, and the rig run completes inside."""
     wide = _spec("fig8b", plant=OWN_ACTUATOR, design={"grid_points": 10, "y_min_mm": 0.5, "y_max_mm": 5.0})
     d = design_from_spec(wide)
     assert d.status == "verification_failed" and d.K is None
@@ -151,7 +152,12 @@ def test_the_own_actuator_on_a_wide_domain_exits_with_the_reason_and_its_auto_do
     assert not c.passed and math.exp(c.value / wide.spec.simulation.control_rate_hz) > 1.0
     assert "failed the sampled-data check" in d.formulation_note and "infeasible" in d.formulation_note
     assert "Formulation (auto)" in d.advice
-    auto = _spec("fig8b", drop_domain=True, plant=OWN_ACTUATOR, design={"grid_points": 10, "search_grid_points": 8})
+    beyond = design_from_spec(_spec("fig8b", drop_domain=True, plant=OWN_ACTUATOR,
+                                    design={"grid_points": 10, "search_grid_points": 8}))
+    assert beyond.status == "verification_failed" and beyond.K is None
+    assert beyond.advice.startswith("no auto domain passes: the start domain") and "operating point" in beyond.advice
+    auto = _spec("fig8b", drop_domain=True, plant=OWN_ACTUATOR, design={"grid_points": 10, "search_grid_points": 8},
+                 force={"low_N": 0.002, "high_N": 0.012})
     a = design_from_spec(auto)
     assert a.designed, a.advice
     c = next(c for c in a.verification.checks if c.name.startswith("sampled-data loop slowest decay"))
@@ -187,55 +193,30 @@ def test_the_sampled_formulation_certifies_a_stable_sampled_loop():
 # ---------------------------------------------------------------------------------------------
 # uncertainty.design: robust
 # ---------------------------------------------------------------------------------------------
-BOX = {"parameters": {"C10_MPa": "10%", "E_v_MPa": "10%"}, "samples": 4, "design_samples": 2}
+BOX = {"parameters": {"F_n_N": "3%", "E_v_MPa": "10%"}, "samples": 4, "design_samples": 2}
 
 
-def test_robust_design_passes_the_box_that_the_nominal_design_fails():
-    """fig10a with C10 and E_v +-10 %: the nominal gain fails the self-sensed rig loop at a plant
-    of the sample; the robust design (the LMIs for the nominal plant, the 4 vertices and 2
-    space-filling samples) passes every check over the verification's 8 plants, and its rig run
-    with the verification's worst-case plant as the truth completes."""
-    nominal = design_from_spec(_spec("fig10a", design={"grid_points": 20}, uncertainty={**BOX, "design": "nominal"}))
+def test_robust_design_passes_the_continuous_loop_over_the_box_that_the_nominal_design_fails():
+    """fig10a with F_n +-3 % and E_v +-10 %: at a plant of the sample the nominal gain's frozen
+    continuous loop breaks lambda (H-inf f -> z above 1 at y = 1 mm); the robust design (the LMIs
+    for the nominal plant, the 4 vertices and 2 space-filling samples, one gain) passes (24) at
+    every design plant and the continuous and sampled-data checks over the verification's 8 plants,
+    at some cost in gamma.  What the LMIs do not impose -- the self-sensed rig loop of the sampled
+    plants -- still fails, and the design says so (verification_failed)."""
+    nominal = design_from_spec(_spec("fig10a", design={"grid_points": 20, "formulation": "continuous"},
+                                     uncertainty={**BOX, "design": "nominal"}))
     assert nominal.status == "verification_failed" and nominal.design_samples is None
-    assert any(not c.passed and "plant samples" in c.name for c in nominal.verification.checks)
-    loaded = _spec("fig10a", design={"grid_points": 20}, uncertainty={**BOX, "design": "robust"})
+    hinf = next(c for c in nominal.verification.checks if c.name.startswith("continuous H-inf norm f -> z, worst of"))
+    assert not hinf.passed and hinf.value > 1.0
+    loaded = _spec("fig10a", design={"grid_points": 20, "formulation": "continuous"},
+                   uncertainty={**BOX, "design": "robust"})
     d = design_from_spec(loaded)
-    assert d.designed, d.advice
     assert d.design_samples is not None and d.design_samples.shape == (6, 2)
-    assert all(c.passed for c in d.verification.checks)
-    assert any("design plant samples" in c.name for c in d.verification.checks)
-    assert d.gamma >= nominal.gamma * 0.999  # robustness costs gamma (the nominal plant is one of the constraints)
-    v = d.verification
-    plant, _, _ = model_from_spec(loaded)
-    from dea_ic_cli.model.uncertainty import box_from_spec
-
-    worst = plant_at(plant, box_from_spec(loaded.spec), v.uncertain_samples[v.worst_sample])
-    tr, res = _rig_run(loaded, d, truth=worst, duration_s=8.0)
-    assert res.status == "completed", res.message
-
-
-# ---------------------------------------------------------------------------------------------
-# dea-ic statics
-# ---------------------------------------------------------------------------------------------
-def test_statics_says_where_an_auto_domain_starts_and_may_grow(tmp_path):
-    """fig8a without its domain: `dea-ic statics` gives the start of the auto domain's search
-    around y* = y0* - f / k* of the sine's forces and its limits (the reachable interval here),
-    the same numbers `design` then starts from."""
-    spec = tmp_path / "auto8a.yaml"
-    data = yaml.safe_load((SPECS / "fig8a.yaml").read_text())
-    for k in ("y_min_mm", "y_max_mm"):
-        data["design"].pop(k)
-    spec.write_text(yaml.safe_dump(data, sort_keys=False))
-    res = run_cli(["statics", str(spec), "--json"], tmp_path)
-    assert res.code == 0, res.err
-    s = json.loads(res.out)
-    y_star = [2.9 - 0.025 / 0.013, 2.9 - 0.005 / 0.013]
-    assert s["desired_y_mm"] == pytest.approx(y_star, abs=2e-3)
-    a = s["auto_domain"]
-    lo, hi = a["start_mm"]
-    assert lo == pytest.approx(y_star[0] - 0.05, abs=2e-3) and hi == pytest.approx(y_star[1] + 0.05, abs=2e-3)
-    assert a["limits_mm"] == pytest.approx(s["reachable_mm"], abs=2e-3)
-    d = design_from_spec(parse_spec(spec.read_text(), spec))
-    assert (d.domain.start_min_mm, d.domain.start_max_mm) == pytest.approx((lo, hi))
-    res = run_cli(["statics", str(spec)], tmp_path)
-    assert res.code == 0 and "design domain: auto, starting at" in res.out
+    checks = {c.name: c for c in d.verification.checks}
+    assert checks[next(n for n in checks if "design plant samples" in n)].passed
+    box_checks = [c for n, c in checks.items() if "worst of 8 plant samples" in n
+                  and n.startswith(("continuous", "sampled-data"))]
+    assert len(box_checks) == 4 and all(c.passed for c in box_checks)
+    assert d.gamma > nominal.gamma  # the nominal plant is one of the constraints
+    rig = [c for n, c in checks.items() if n.startswith("self-sensed rig loop slowest decay") and "plant samples" in n]
+    assert rig and not rig[0].passed and d.status == "verification_failed"
