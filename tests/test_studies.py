@@ -270,7 +270,7 @@ def test_a_failing_sample_is_recorded_and_the_others_run(tmp_path):
     spec = write_spec(tmp_path, "lin", FAST_DESIGN + QUICK_RUN + "profile: {k_star_N_per_mm: 0.2}\n")
     res = _cli(["montecarlo", spec.name, "--n", "8", "--vary", "plant.reference.r_out_mm=[5.5,11.0]",
                 "--vary", "sensing.noise_v_V=N(0.2,0.05)", "--duration", "0.3", "--workers", "2", "--modes", "ideal",
-                "--json"], tmp_path)
+                "--store-traces", "--json"], tmp_path)
     assert res.returncode == 7, res.stderr
     table = read_table(tmp_path / "results" / "lin" / "montecarlo" / "table.parquet")
     r_out = np.array(table["plant.reference.r_out_mm"])
@@ -284,6 +284,17 @@ def test_a_failing_sample_is_recorded_and_the_others_run(tmp_path):
     doc = json.loads(res.stdout)  # the summary, and the error object of every command
     assert doc["error"]["code"] == 7 and doc["error"]["kind"] == "study_failed"
     assert doc["errors"] == int(bad.sum()) and doc["modes"]["ideal"]["outcomes"]["error"] == int(bad.sum())
+    _assert_traces_stored(tmp_path / "results" / "lin" / "montecarlo", int((~bad).sum()), ["ideal"])
+
+
+def _assert_traces_stored(folder: Path, n: int, modes: list[str]) -> None:
+    """--store-traces: one readable traces file per sample that ran, holding each of its runs."""
+    from dea_ic_cli.io.hdf5 import read_traces
+
+    files = sorted((folder / "traces").glob("*.h5"))
+    assert len(files) == n, files
+    for f in files:
+        assert sorted(read_traces(f).runs) == sorted(modes), f
 
 
 @pytest.mark.slow
@@ -292,7 +303,7 @@ def test_a_sweep_on_a_2x2_grid_records_design_failures_as_outcomes(tmp_path):
     decided before solving; lambda = 1 designs."""
     spec = write_spec(tmp_path, "lin", FAST_DESIGN + QUICK_RUN + "profile: {k_star_N_per_mm: 0.2}\n")
     res = _cli(["sweep", spec.name, "--grid", "shaping.omega_k_rad_per_s=10,15", "--grid", "design.lambda=0.3,1.0",
-                "--duration", "0.5", "--workers", "2", "--json"], tmp_path)
+                "--duration", "0.5", "--workers", "2", "--store-traces", "--json"], tmp_path)
     assert res.returncode == 0, res.stderr
     table = read_table(tmp_path / "results" / "lin" / "sweep" / "table.parquet")
     assert table["shaping.omega_k_rad_per_s"] == [10.0, 10.0, 15.0, 15.0]
@@ -305,3 +316,5 @@ def test_a_sweep_on_a_2x2_grid_records_design_failures_as_outcomes(tmp_path):
     summary = json.loads(res.stdout)
     assert summary["modes"]["ideal"]["designs_failed"] == 2
     assert summary["modes"]["ideal"]["outcomes"]["design_failed"] == 2
+    modes = sorted(summary["modes"])
+    _assert_traces_stored(tmp_path / "results" / "lin" / "sweep", 2, modes)  # the two designed samples

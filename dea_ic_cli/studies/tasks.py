@@ -18,6 +18,7 @@ import logging
 import math
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -256,34 +257,45 @@ def _certificate(task: MonteCarloTask, nom: _Nominal, truth_loaded, truth) -> di
 
 
 def _emulate(task: MonteCarloTask, nom: _Nominal, truth_loaded, truth) -> tuple[list[dict[str, Any]], str]:
-    from ..sim.runner import run
     from ..sim.setup import build_setup
 
     ts = truth_loaded.spec
-    rows = []
+    return _run_modes(
+        task.modes, task.traces_path,
+        lambda: _traces_writer(task.traces_path, truth_loaded, task.design_path),
+        lambda mode: build_setup(truth, nom.profile, nom.shaping, np.asarray(task.K), ts.v_max_kV, ts.force,
+                                 ts.simulation, ts.sensing, ts.rig, mode, task.y_domain_mm,
+                                 base_dir=_base_dir(task.spec_path), model=nom.plant))
+
+
+def _run_modes(modes, traces_path: str, open_writer: Callable[[], Any],
+               setup_of: Callable[[str], Any]) -> tuple[list[dict[str, Any]], str]:
+    """Run each mode (``setup_of(mode)`` its RunSetup) and return a table row per mode, with the path
+    of the traces file when ``traces_path`` is given (``open_writer()`` opens it).  A mode that
+    cannot run is its row's error; a traces file that cannot be written leaves the metrics standing,
+    each row saying why the traces were not stored (and the path is then '')."""
+    from ..sim.runner import run, trace_of
+
+    rows: list[dict[str, Any]] = []
     writer = None
     try:
-        if task.traces_path:
-            writer = _traces_writer(task.traces_path, truth_loaded, task.design_path)
+        if traces_path:
+            writer = open_writer()
             writer.__enter__()
-        for mode in task.modes:
+        for mode in modes:
             try:
-                setup = build_setup(truth, nom.profile, nom.shaping, np.asarray(task.K), ts.v_max_kV, ts.force,
-                                    ts.simulation, ts.sensing, ts.rig, mode, task.y_domain_mm,
-                                    base_dir=_base_dir(task.spec_path), model=nom.plant)
+                setup = setup_of(mode)
                 res = run(setup, writer.sink if writer else NullSink())
             except Exception as exc:
                 rows.append(_error_runs([mode], _reason(exc))[0])
                 continue
             if writer:
-                from ..sim.runner import trace_of
-
                 writer.finish_run(trace_of(setup, res), res.metrics)
             rows.append(run_row(mode, res))
         if writer:
             writer.__exit__(None, None, None)
             writer = None
-            return rows, task.traces_path
+            return rows, traces_path
     except Exception as exc:  # the traces file could not be written: the metrics still stand
         if writer:
             writer.__exit__(type(exc), exc, exc.__traceback__)
@@ -348,41 +360,21 @@ def run_sweep_point(task: SweepTask) -> dict[str, Any]:
 
 
 def _emulate_designed(task: SweepTask, loaded, d, plant, profile, shaping) -> tuple[list[dict[str, Any]], str]:
-    from ..identity import content_sha256, spec_identity
-    from ..sim.runner import run, trace_of
     from ..sim.setup import build_setup
 
     s = loaded.spec
-    rows = []
-    writer = None
-    try:
-        if task.traces_path:
-            from ..io.hdf5 import TracesWriter
 
-            writer = TracesWriter(task.traces_path, loaded, spec_identity(loaded), d, content_sha256(d),
-                                  s.simulation.storage_dtype)
-            writer.__enter__()
-        for mode in task.modes:
-            try:
-                setup = build_setup(plant, profile, shaping, d.K, s.v_max_kV, s.force, s.simulation, s.sensing, s.rig,
-                                    mode, d.y_domain_mm, base_dir=_base_dir(task.spec_path))
-                res = run(setup, writer.sink if writer else NullSink())
-            except Exception as exc:
-                rows.append(_error_runs([mode], _reason(exc))[0])
-                continue
-            if writer:
-                writer.finish_run(trace_of(setup, res), res.metrics)
-            rows.append(run_row(mode, res))
-        if writer:
-            writer.__exit__(None, None, None)
-            writer = None
-            return rows, task.traces_path
-    except Exception as exc:
-        if writer:
-            writer.__exit__(type(exc), exc, exc.__traceback__)
-        for r in rows:
-            r["reason"] = (r["reason"] + "; " if r["reason"] else "") + f"traces not stored: {_reason(exc)}"
-    return rows, ""
+    def open_writer():
+        from ..identity import content_sha256, spec_identity
+        from ..io.hdf5 import TracesWriter
+
+        return TracesWriter(task.traces_path, loaded, spec_identity(loaded), d, content_sha256(d),
+                            s.simulation.storage_dtype)
+
+    return _run_modes(
+        task.modes, task.traces_path, open_writer,
+        lambda mode: build_setup(plant, profile, shaping, d.K, s.v_max_kV, s.force, s.simulation, s.sensing, s.rig,
+                                 mode, d.y_domain_mm, base_dir=_base_dir(task.spec_path)))
 
 
 def empty_task(x: int) -> int:
