@@ -265,6 +265,17 @@ def _stop_notes(runs) -> list[str]:
             for ln in textwrap.wrap(f"{mode}: {r.message}", TITLE_WRAP_CHARS)]
 
 
+def _plot_displacements(ax, runs, style, lw: float) -> None:
+    """The true y of every run, and beneath it (faint) the self-sensed y_hat of the runs that have one."""
+    n = len(runs)
+    for k, (mode, run) in enumerate(runs):
+        c = _mode_color(mode, k)
+        if _has_sensing(run):
+            _plot_t(ax, run, "y_hat", style, color=c, lw=style.lw(0.6), alpha=0.35, zorder=2,
+                    label=style.label(f"self-sensed y_hat, {mode}", f"y_hat, {mode}"))
+        _plot_t(ax, run, "y", style, color=c, lw=lw, zorder=_z(k, n), label=_mode_label(mode, run, style))
+
+
 def _has_sensing(run: Trace) -> bool:
     """Whether the run self-sensed (rig): in ideal mode y_hat is the true y and Ce_hat a placeholder."""
     return not np.array_equal(run.signals["y_hat"], run.signals["y"])
@@ -861,12 +872,7 @@ def _run_panels(axes, design: Design, runs: list[tuple[str, Trace]], metrics: di
     ax_f.set_ylim(*_run_limits(runs, ("f_ref", "f_meas")))
 
     # (b) displacement: true, self-sensed (rig), desired
-    for k, (mode, run) in enumerate(runs):
-        c = _mode_color(mode, k)
-        if _has_sensing(run):
-            _plot_t(ax_y, run, "y_hat", style, color=c, lw=style.lw(0.6), alpha=0.35, zorder=2,
-                    label=style.label(f"self-sensed y_hat, {mode}", f"y_hat, {mode}"))
-        _plot_t(ax_y, run, "y", style, color=c, lw=lw, zorder=_z(k, n), label=_mode_label(mode, run, style))
+    _plot_displacements(ax_y, runs, style, lw)
     star = next((r for _, r in runs if not _has_sensing(r)), first)  # y* from f_dea: cleanest where exact
     if star is not None:
         _plot_t(ax_y, star, "y_star", style, color="k", lw=style.lw(1.0), ls="--", zorder=10,
@@ -949,12 +955,7 @@ def _sensing_figure(design: Design, runs: list[tuple[str, Trace]], metrics: dict
     lw = style.lw(0.9)
 
     ax = axs[0]
-    for k, (mode, run) in enumerate(runs):
-        c = _mode_color(mode, k)
-        if _has_sensing(run):
-            _plot_t(ax, run, "y_hat", style, color=c, lw=style.lw(0.6), alpha=0.35, zorder=2,
-                    label=style.label(f"self-sensed y_hat, {mode}", f"y_hat, {mode}"))
-        _plot_t(ax, run, "y", style, color=c, lw=lw, zorder=_z(k, n), label=_mode_label(mode, run, style))
+    _plot_displacements(ax, runs, style, lw)
     ax.set_ylim(*_run_limits(runs, ("y", "y_hat")))
     _panel_title(ax, "a", "True and self-sensed displacement", style, "displacement")
     ax.set_ylabel(_label("y", un.get("y")))
