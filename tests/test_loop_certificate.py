@@ -175,8 +175,9 @@ def test_a_loop_too_slow_for_its_sampling_fails_the_sampled_check_and_leaves_the
     """fig8d's controller sampled at 400 Hz: the sampled-data check fails (ideal feedback) while the
     rig loop, damped by Linear Actuator 2 through the load cell, passes; the emulation agrees on
     both: the ideal run leaves the domain, the rig run completes.  At the shipped 5 kHz both pass
-    and both runs complete."""
-    slow = _spec("fig8d", simulation={"control_rate_hz": 400, "duration_s": 6})
+    and both runs complete.  (The continuous formulation: what is tested is the check; the
+    re-design that formulation auto adds is tested in tests/test_synthesis_aware.py.)"""
+    slow = _spec("fig8d", design={"formulation": "continuous"}, simulation={"control_rate_hz": 400, "duration_s": 6})
     d = design_from_spec(slow)
     assert d.status == "verification_failed" and d.K is None and d.K_candidate is not None
     assert not _check(d, "sampled-data loop slowest decay").passed
