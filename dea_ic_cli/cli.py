@@ -294,16 +294,18 @@ def statics(out: Output, spec: Path = SPEC_ARG):
 
     What the actuator can hold for the spec's profile (between its 0 V and usable-voltage static
     curves), the open-loop-unstable band, the displacements the force range can reach and the
-    zero-force equilibria; no grid, no solver: run it before choosing forces and a design domain.
+    zero-force equilibria; with an uncertainty box, the force window every sampled plant of the box
+    can hold and the plant that binds each end. No grid, no solver: run it before choosing forces
+    and a design domain.
 
     Example: dea-ic statics specs/fig8a.yaml
     """
     from .pipeline import statics_step
     from .views import statics_data, statics_lines
 
-    loaded, st = statics_step(spec)
-    out.data.update(statics_data(loaded, st))
-    out.lines(statics_lines(loaded, st))
+    loaded, st, box = statics_step(spec)
+    out.data.update(statics_data(loaded, st, box))
+    out.lines(statics_lines(loaded, st, box))
 
 
 @command()

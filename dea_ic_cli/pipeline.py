@@ -39,6 +39,7 @@ if TYPE_CHECKING:
     from .design.synthesis import Design
     from .io.hdf5 import DesignFile
     from .model.statics import Statics
+    from .model.uncertainty import BoxStatics
     from .sim.trace import Metrics
 
     RunProgress = Callable[[str, float], Callable[[float], None]]
@@ -78,19 +79,22 @@ def check_model(loaded: LoadedSpec) -> None:
         check_profile_on_domain(profile, y_dense)
 
 
-def statics_step(spec_path: Path) -> tuple[LoadedSpec, Statics]:
+def statics_step(spec_path: Path) -> tuple[LoadedSpec, Statics, BoxStatics | None]:
     """The static analysis of a spec (what ``dea-ic statics`` prints): no grid, no solver.
 
     The same :func:`~dea_ic_cli.model.build.statics_from_spec` that the design keeps in
-    ``Design.statics``.
+    ``Design.statics``; with an ``uncertainty:`` box also the force windows every plant of the
+    verification's sample can hold (:func:`~dea_ic_cli.model.build.box_statics_from_spec`, None
+    without a box).
     """
-    from .model.build import plant_from_spec, profile_from_spec, statics_from_spec
+    from .model.build import box_statics_from_spec, plant_from_spec, profile_from_spec, statics_from_spec
 
     loaded = load_spec(spec_path)
     with naming_spec(loaded):
         plant, profile = plant_from_spec(loaded.spec.plant), profile_from_spec(loaded.spec.profile)
         statics = statics_from_spec(loaded.spec, plant, profile, loaded.path.parent if loaded.path else None)
-    return loaded, statics
+        box = box_statics_from_spec(loaded.spec, plant, profile)
+    return loaded, statics, box
 
 
 def design_step(spec_path: Path, out: Path) -> tuple[LoadedSpec, Design, Experiment]:

@@ -241,11 +241,55 @@ def _covered(lo: float, hi: float, windows) -> bool | None:
     return any(a <= lo and hi <= b for a, b in np.asarray(windows).reshape(-1, 2))
 
 
-def statics_data(loaded, s) -> dict[str, Any]:
+def _box_windows_data(w, f_range) -> dict[str, Any]:
+    return {"voltages_kV": list(w.v_kV), "windows_N": _windows(w.windows_N),
+            "binding_lo": [{"plant": int(j), "parameters": dict(zip(w.names, map(float, w.values[j]))),
+                            "kind": w.labels[j]} for j in w.binding_lo],
+            "binding_hi": [{"plant": int(j), "parameters": dict(zip(w.names, map(float, w.values[j]))),
+                            "kind": w.labels[j]} for j in w.binding_hi],
+            "force_range_inside": None if f_range is None else bool(w.covers(*f_range))}
+
+
+def box_statics_data(box, f_range) -> dict[str, Any] | None:
+    """The box's force windows for --json (None without a box)."""
+    if box is None:
+        return None
+    return {"parameters": list(box.ideal.names), "plants": len(box.ideal.labels),
+            "ideal": _box_windows_data(box.ideal, f_range), "usable": _box_windows_data(box.usable, f_range)}
+
+
+def box_statics_lines(box, f_range) -> list[str]:
+    """What every sampled plant of the box can hold, and which plant binds each end."""
+    if box is None:
+        return []
+    n = len(box.ideal.labels)
+    lines = [f"over the uncertainty box ({', '.join(box.ideal.names)}; the nominal plant and the {n - 1} plant samples "
+             f"verification uses), forces every plant can hold:"]
+    for w, what in ((box.ideal, "ideal mode"), (box.usable, "usable in rig mode")):
+        lines.append(f"  {w.v_kV[0]:g} to {w.v_kV[1]:g} kV ({what}): {_window_text(w.windows_N)}")
+        for k, (a, b) in enumerate(w.windows_N):
+            if b <= 0:
+                continue
+            lines.append(f"    {a:.4g} N set by {w.describe(w.binding_lo[k])}; {b:.4g} N set by "
+                         f"{w.describe(w.binding_hi[k])}")
+    if f_range is not None:
+        lo, hi = f_range
+        if box.usable.covers(lo, hi):
+            verdict = "inside the box's usable window"
+        elif box.ideal.covers(lo, hi):
+            verdict = "inside the box's 0-v_max window but not its usable one: some plant's rig run saturates u"
+        else:
+            verdict = "OUTSIDE the box's window: some sampled plant cannot hold it"
+        lines.append(f"  force range of the experiment {_span(lo, hi)} N: {verdict}")
+    return lines
+
+
+def statics_data(loaded, s, box=None) -> dict[str, Any]:
     spec = loaded.spec
     r = s.region
     ys = None if r is None else r.y_star_mm[np.isfinite(r.y_star_mm)]
-    return {
+    f_range = None if r is None else (float(r.f_N.min()), float(r.f_N.max()))
+    return {"box": box_statics_data(box, f_range),
         "spec": show_path(loaded.path) if loaded.path else loaded.name, "name": spec.name,
         "plant": s.plant_kind, "profile": {"kind": s.profile_kind, "k_star_N_per_mm": s.k_star_N_per_mm,
                                            "y0_star_mm": s.y0_star_mm},
@@ -292,7 +336,7 @@ def _window_text(w, unit: str = "N") -> str:
     return ", ".join(parts)
 
 
-def statics_lines(loaded, s) -> list[str]:
+def statics_lines(loaded, s, box=None) -> list[str]:
     """What a user needs to pick forces and a design domain, in the order they are needed."""
     spec = loaded.spec
     uv = s.usable_v_kV if s.usable_v_kV is not None else np.array([0.0, s.v_max_kV])
@@ -331,6 +375,7 @@ def statics_lines(loaded, s) -> list[str]:
                         zip(s.equilibria_f0_y_mm[sel], s.equilibria_f0_stable[sel]))
         eq.append(f"{v:g} kV: {pts} mm")
     lines.append("zero-force equilibria: " + ("; ".join(eq) if eq else "none in the scan"))
+    lines += box_statics_lines(box, None if r is None else (float(r.f_N.min()), float(r.f_N.max())))
     d = spec.design
     if d.domain == "auto":
         a = _auto_domain(loaded)

@@ -149,3 +149,17 @@ def check_profile_on_domain(profile: Profile, y_mm: np.ndarray) -> None:
             raise SpecError(f"profile.alpha_per_mm: {profile.alpha_per_mm:g} makes the desired force "
                             f"k*(y) (y0* - y) turn back at y = {y_bad:.3g} mm inside the design domain, so a force "
                             f"has two desired displacements; allowed: alpha_per_mm < 1 / (y0* - design.y_min_mm)")
+
+
+def box_statics_from_spec(spec: Spec, plant: Plant, profile: Profile):
+    """The force windows every plant of the verification's sample of ``spec.uncertainty`` can
+    hold (:func:`~dea_ic_cli.model.uncertainty.box_statics`: the same vertices and space-filling
+    points as the verification); None without an uncertainty box."""
+    from .uncertainty import box_from_spec, box_statics, sample_box
+
+    box = box_from_spec(spec)
+    if box is None:
+        return None
+    u = spec.uncertainty
+    samples = sample_box(box, u.samples, u.max_vertices, u.seed)
+    return box_statics(plant, samples, profile, spec.v_max_kV, probe_headroom_kV(spec), static_scan_mm(spec))

@@ -16,11 +16,12 @@ This is a sample: a loop verified on it is verified on those plants, not proven 
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.stats import qmc
 
+from ..declare import declared
 from .plant import IdentifiedPlant, Plant, ReferencePlant
 
 SCALED_FUNCTIONS = ("a21", "a22", "a23", "a31", "a33", "b21", "Ce_nF", "Re_kohm")
@@ -179,3 +180,104 @@ def spearman(x: np.ndarray, v: np.ndarray) -> np.ndarray:
     den = np.sqrt((rx**2).sum(axis=0) * (rv**2).sum())
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(den > 0, (rx * rv[:, None]).sum(axis=0) / den, np.nan)
+
+
+# ---------------------------------------------------------------------------------------------
+# The force window of the whole box (what ``dea-ic statics`` prints for a robust spec)
+# ---------------------------------------------------------------------------------------------
+WINDOW_EDGE_TOL_N = 1e-9
+"""Two window edges this close are the same edge (they come from brentq at xtol = 1e-12 in y)."""
+
+
+def intersect_windows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The intersection of two sets of force intervals (k, 2) and (m, 2), as sorted intervals."""
+    out = []
+    for a0, a1 in np.asarray(a, dtype=float).reshape(-1, 2):
+        for b0, b1 in np.asarray(b, dtype=float).reshape(-1, 2):
+            lo, hi = max(a0, b0), min(a1, b1)
+            if hi > lo:
+                out.append((lo, hi))
+    return np.array(sorted(out), dtype=float).reshape(-1, 2)
+
+
+@dataclass(frozen=True)
+class BoxWindows:
+    """The force windows that every plant of a sample of the box can hold on the desired profile.
+
+    Each plant's windows are :func:`~dea_ic_cli.model.statics.force_windows` (the desired point
+    y*(f) between its static curves at the two voltages); the box's are their intersection over
+    the nominal plant and every sampled plant.  Row 0 of ``labels`` / ``values`` is the nominal plant,
+    row j + 1 sample j (axis 0 = plant, axis 1 = parameter of ``names``).
+    """
+
+    names: tuple[str, ...] = field(metadata=declared("-", "the uncertain parameters (axis 1 of values)"))
+    values: np.ndarray = field(metadata=declared(
+        "per parameter", "parameter values of each plant, axis 0 = plant (0 = nominal, then the sample)",
+        shape="(S + 1, P)"))
+    labels: tuple[str, ...] = field(metadata=declared("-", "'nominal', 'vertex' or 'space-filling' per plant"))
+    v_kV: tuple[float, float] = field(metadata=declared("kV", "voltages of the lower and upper static curve"))
+    windows_N: np.ndarray = field(metadata=declared(
+        "N", "intervals (f_lo, f_hi) every plant can hold, axis 0 = window", "(2), (9)", shape="(n_w, 2)"))
+    binding_lo: tuple[int, ...] = field(metadata=declared(
+        "-", "per window, the plant (row of values) whose own window sets its lower end"))
+    binding_hi: tuple[int, ...] = field(metadata=declared(
+        "-", "per window, the plant whose own window sets its upper end"))
+    per_plant_N: tuple[np.ndarray, ...] = field(metadata=declared(
+        "N", "each plant's own windows (n_j, 2), in the order of values", "(2), (9)"))
+
+    def describe(self, j: int) -> str:
+        """'C10_MPa = 0.153, E_v_MPa = 0.33 (vertex)' for plant row j."""
+        vals = ", ".join(f"{n} = {v:.4g}" for n, v in zip(self.names, self.values[j]))
+        return f"{vals} ({self.labels[j]})"
+
+    def covers(self, f_lo_N: float, f_hi_N: float) -> bool:
+        """Whether one window holds every force of [f_lo, f_hi]."""
+        return any(a <= f_lo_N and f_hi_N <= b for a, b in self.windows_N)
+
+
+def box_force_windows(nominal: Plant, samples: PlantSample, profile, v_lo_kV: float, v_hi_kV: float,
+                      y_range_mm: tuple[float, float]) -> BoxWindows:
+    """:class:`BoxWindows` of the nominal plant and every plant of ``samples`` between the static
+    curves at ``v_lo_kV`` and ``v_hi_kV`` (Fig. 3 for each plant, Eqs. (1), (2), (9)).
+
+    A force outside the returned windows is outside the window of at least one of these plants
+    (the one named as binding the nearest edge); a force inside is inside every plant's window.
+    Like the verification, this holds for the sampled plants, not for the box between them.
+    """
+    from .statics import force_windows
+
+    box = samples.box
+    values = np.vstack([box.nominal[None, :], samples.values])
+    labels = ("nominal",) + tuple(samples.kinds)
+    plants = [nominal] + [plant_at(nominal, box, v) for v in samples.values]
+    per = tuple(force_windows(p, profile, v_lo_kV, v_hi_kV, y_range_mm) for p in plants)
+    common = per[0]
+    for w in per[1:]:
+        common = intersect_windows(common, w)
+    lo_j, hi_j = [], []
+    for a, b in common:
+        lows, highs = [], []
+        for w in per:  # the interval of each plant that holds this window (one does: it is an intersection)
+            k = int(np.flatnonzero((w[:, 0] <= a + WINDOW_EDGE_TOL_N) & (w[:, 1] >= b - WINDOW_EDGE_TOL_N))[0])
+            lows.append(w[k, 0])
+            highs.append(w[k, 1])
+        lo_j.append(int(np.argmax(lows)))
+        hi_j.append(int(np.argmin(highs)))
+    return BoxWindows(box.names, values, labels, (float(v_lo_kV), float(v_hi_kV)), common, tuple(lo_j), tuple(hi_j),
+                      per)
+
+
+@dataclass(frozen=True)
+class BoxStatics:
+    """The force windows of a box between 0 V and v_max (ideal mode) and between the usable
+    voltages (V_p, v_max - V_p) the self-sensing probe leaves to the rig (:func:`box_force_windows`)."""
+
+    ideal: BoxWindows = field(metadata=declared("-", "windows between the 0 V and v_max static curves"))
+    usable: BoxWindows = field(metadata=declared("-", "windows between the V_p and v_max - V_p static curves"))
+
+
+def box_statics(nominal: Plant, samples: PlantSample, profile, v_max_kV: float, probe_kV: float,
+                y_range_mm: tuple[float, float]) -> BoxStatics:
+    """:class:`BoxStatics` over ``samples`` (the verification's sample of the box)."""
+    return BoxStatics(box_force_windows(nominal, samples, profile, 0.0, v_max_kV, y_range_mm),
+                      box_force_windows(nominal, samples, profile, probe_kV, v_max_kV - probe_kV, y_range_mm))
