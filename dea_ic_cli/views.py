@@ -382,7 +382,8 @@ def statics_lines(loaded, s, box=None) -> list[str]:
         if a is None:
             lines.append("design domain: auto, but the force range is unknown (set design.f_min_N and f_max_N)")
         else:
-            lines.append(f"design domain: auto, starting at {_span(*a['start_mm'], 3)} mm and growing at most to "
+            held = " (y*(f) and the box's sampled plants' static equilibria, widened by the margin)" if box else ""
+            lines.append(f"design domain: auto, starting at {_span(*a['start_mm'], 3)} mm{held} and growing at most to "
                          f"{_span(*a['limits_mm'], 3)} mm while the loop certificate passes")
             lines.append(f"  lower limit: {a['limit_reasons'][0]}; upper limit: {a['limit_reasons'][1]}")
         return lines

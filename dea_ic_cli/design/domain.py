@@ -17,7 +17,11 @@ Rule
    range and u in [0, v_max^2]: beyond it the actuator cannot rest), the fitted range of an
    identified plant, and ``AUTO_Y_FLOOR_MM``.
 3. **Start.** The core widened by ``AUTO_MIN_MARGIN_MM`` on each side: the narrowest domain that
-   holds y*(f).  It must pass the loop certificate; if it does not, no domain is chosen.
+   holds y*(f).  With an uncertainty box, the core also takes in the true static equilibria of
+   every plant of the verification's sample over the force range (rig and ideal mode,
+   :func:`~.operating.box_equilibria`: the operating point the certificate checks, which does not
+   depend on K), so that the start can pass the operating-point check of the box.  It must pass
+   the loop certificate; if it does not, no domain is chosen.
 4. **Transient margin.** From the chosen design, the excursion of the continuous closed loop
    (15) + (18) beyond y*(f): for a sine force the steady-state amplitude of the frozen loop beyond
    the desired one; for every other force the response of the quasi-LPV loop (the nonlinear plant)
@@ -139,6 +143,13 @@ class DomainChoice:
     search_grid_points: int = field(metadata=declared("-", "design grid of the search trials"))
     trials: tuple[DomainTrial, ...] = field(metadata=declared("-", "every trial design, in order"))
     search_s: float = field(metadata=declared("s", "wall time of the search, final design included", volatile=True))
+    box_equilibria_min_mm: float = field(default=float("nan"), metadata=declared(
+        "mm", "lowest true static equilibrium of the uncertainty box's sampled plants over the force range (nan: "
+              "no box)"))
+    box_equilibria_max_mm: float = field(default=float("nan"), metadata=declared(
+        "mm", "highest true static equilibrium of the box's sampled plants over the force range (nan: no box)"))
+    box_equilibria_plants: str = field(default="", metadata=declared(
+        "-", "the sampled plants at the two ends of that span ('' without a box)"))
 
     @property
     def holds_transients(self) -> bool:
@@ -150,8 +161,15 @@ class DomainChoice:
         lines = [f"domain: auto {self.y_min_mm:.3g}-{self.y_max_mm:.3g} mm, chosen in {len(self.trials)} trial designs "
                  f"({passed} passed) on {self.search_grid_points} grid points, {self.search_s:.1f} s",
                  f"  desired displacements y*(f) = {self.y_star_min_mm:.3g}-{self.y_star_max_mm:.3g} mm for forces "
-                 f"{self.f_min_N:.4g}-{self.f_max_N:.4g} N; start {self.start_min_mm:.3g}-{self.start_max_mm:.3g} mm",
-                 f"  transient margin: frozen-loop excursion {self.transient_down_mm * 1e3:.0f} um below, "
+                 f"{self.f_min_N:.4g}-{self.f_max_N:.4g} N; start {self.start_min_mm:.3g}-{self.start_max_mm:.3g} mm"]
+        if math.isfinite(self.box_equilibria_min_mm):
+            held = (self.start_min_mm <= self.box_equilibria_min_mm - AUTO_MIN_MARGIN_MM + 1e-9
+                    and self.start_max_mm >= self.box_equilibria_max_mm + AUTO_MIN_MARGIN_MM - 1e-9)
+            lines.append(f"  the uncertainty box's sampled plants settle at {self.box_equilibria_min_mm:.3g}-"
+                         f"{self.box_equilibria_max_mm:.3g} mm over those forces ({self.box_equilibria_plants}); "
+                         + ("the start holds them with the same margin" if held else
+                            "the search limits cut them off the start: the operating-point check will fail"))
+        lines += [f"  transient margin: frozen-loop excursion {self.transient_down_mm * 1e3:.0f} um below, "
                  f"{self.transient_up_mm * 1e3:.0f} um above -> wants {self.required_min_mm:.3g}-"
                  f"{self.required_max_mm:.3g} mm" + ("" if self.holds_transients else " (NOT held: see warnings)"),
                  f"  lower end: {self.stop_min}",
@@ -175,6 +193,10 @@ class DomainProblem:
     search_grid_points: int
     grid_points: int
     gain_limit: float = math.inf
+    box_equilibria_mm: tuple[float, float] | None = None
+    """Span of the true static equilibria of the box's sampled plants (None without a box)."""
+    box_equilibria_why: tuple[str, str] = ("", "")
+    """The sampled plant at each end of that span, in words."""
 
 
 def usable_interval(plant: Plant, profile: Profile, core: tuple[float, float], lo: float, hi: float
@@ -234,6 +256,15 @@ def search_limits(dp: DomainProblem, core: tuple[float, float]) -> tuple[float, 
         if reach[1] < hi:
             hi, hi_why = reach[1], f"the reachable interval's upper end {reach[1]:.3g} mm ({what})"
     return float(lo), lo_why, float(hi), hi_why
+
+
+def start_domain(dp: DomainProblem, core: tuple[float, float], lim_lo: float, lim_hi: float) -> tuple[float, float]:
+    """The start domain (rule 3): the core -- and, with an uncertainty box, the span of its sampled
+    plants' static equilibria -- widened by ``AUTO_MIN_MARGIN_MM``, clipped to the search limits."""
+    lo, hi = core
+    if dp.box_equilibria_mm is not None:
+        lo, hi = min(lo, dp.box_equilibria_mm[0]), max(hi, dp.box_equilibria_mm[1])
+    return max(lim_lo, lo - AUTO_MIN_MARGIN_MM), min(lim_hi, hi + AUTO_MIN_MARGIN_MM)
 
 
 def desired_core(dp: DomainProblem) -> tuple[float, float]:
@@ -375,9 +406,12 @@ def choose_domain(dp: DomainProblem, trial: Callable[[tuple[float, float], int],
     t0 = time.perf_counter()
     core = desired_core(dp)
     lim_lo, lim_lo_why, lim_hi, lim_hi_why = search_limits(dp, core)
-    start = (max(lim_lo, core[0] - AUTO_MIN_MARGIN_MM), min(lim_hi, core[1] + AUTO_MIN_MARGIN_MM))
+    start = start_domain(dp, core, lim_lo, lim_hi)
     rows: list[DomainTrial] = []
     n_s = dp.search_grid_points
+    eq = dp.box_equilibria_mm
+    box = (float("nan"), float("nan"), "") if eq is None else (
+        float(eq[0]), float(eq[1]), f"lowest: {dp.box_equilibria_why[0]}; highest: {dp.box_equilibria_why[1]}")
 
     def run(domain, move, n):
         t1 = time.perf_counter()
@@ -393,7 +427,7 @@ def choose_domain(dp: DomainProblem, trial: Callable[[tuple[float, float], int],
         return DomainChoice(float(domain[0]), float(domain[1]), float(dp.f_range_N[0]), float(dp.f_range_N[1]),
                             core[0], core[1], float(start[0]), float(start[1]), lim_lo, lim_hi, lim_lo_why,
                             lim_hi_why, float(exc[0]), float(exc[1]), float(req_lo), float(req_hi), stop_lo,
-                            stop_hi, n_s, tuple(rows), time.perf_counter() - t0)
+                            stop_hi, n_s, tuple(rows), time.perf_counter() - t0, *box)
 
     d = start_design = run(start, "start", n_s)
     if not d.designed:

@@ -215,3 +215,49 @@ def u_headroom(ops: OperatingPoints, u_noise_rms_kV2: np.ndarray, u_min_kV2: flo
     ideal = np.minimum(ops.u_ideal_kV2, v_max_kV**2 - ops.u_ideal_kV2)
     h = np.minimum(np.where(np.isfinite(rig), rig, -np.inf), np.where(np.isfinite(ideal), ideal, -np.inf))
     return h / u_range_kV2
+
+
+@dataclass(frozen=True)
+class BoxEquilibria:
+    """Where the sampled plants of a box settle over the force range (:func:`box_equilibria`).
+
+    Attributes
+    ----------
+    y_lo_mm, y_hi_mm : float
+        Lowest and highest true static equilibrium (rig and ideal mode) over every sampled plant
+        and every force of :func:`force_points`.
+    j_lo, j_hi : int
+        The sample (index into the plants given) where each occurs.
+    missing : int
+        Plant-force pairs whose rig equilibrium the scan did not find (not counted in the span; the
+        operating-point check of verification counts them as infinitely far).
+    """
+
+    y_lo_mm: float
+    y_hi_mm: float
+    j_lo: int
+    j_hi: int
+    missing: int
+
+
+def box_equilibria(truths: list[Plant], model: Plant, profile: Profile, settings: LoopSettings,
+                   f_range_N: tuple[float, float], y_around_mm: tuple[float, float]) -> BoxEquilibria:
+    """The span of the static operating points (:func:`operating_points`) of every plant of
+    ``truths`` over the force range: what an auto domain must hold besides y*(f).
+
+    The operating point depends on the plants, the profile, the force and the estimator settings,
+    not on the gain K (the integral action puts the estimate on y*(f) whatever K is), so it can be
+    computed before any design.  The scan covers ``y_around_mm`` widened by ``OP_SCAN_WIDEN_MM``.
+    """
+    f = force_points(f_range_N)
+    lo, hi, j_lo, j_hi, missing = np.inf, -np.inf, -1, -1, 0
+    for j, truth in enumerate(truths):
+        ops = operating_points(truth, model, profile, settings, f, y_around_mm)
+        ys = np.concatenate([ops.y_rig_mm, ops.y_star_mm])
+        missing += int(np.count_nonzero(~np.isfinite(ops.y_rig_mm) & np.isfinite(ops.y_star_mm)))
+        ys = ys[np.isfinite(ys)]
+        if ys.size and ys.min() < lo:
+            lo, j_lo = float(ys.min()), j
+        if ys.size and ys.max() > hi:
+            hi, j_hi = float(ys.max()), j
+    return BoxEquilibria(lo, hi, j_lo, j_hi, missing)

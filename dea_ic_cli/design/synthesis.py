@@ -42,12 +42,14 @@ from ..model.plant import Plant
 from ..model.profiles import Profile
 from ..model.shaping import ShapingFilter
 from ..model.statics import Statics, static_analysis
+from ..model.uncertainty import box_from_spec, plant_at, sample_box
 from ..spec import LoadedSpec
 from .conditions import Normalisation, NormalisedPlant, SampledPlant, norm_KW, normalisation_for
-from .domain import AUTO_MIN_MARGIN_MM, DomainChoice, DomainProblem, choose_domain, desired_core, search_limits
+from .domain import DomainChoice, DomainProblem, choose_domain, desired_core, search_limits, start_domain
 from .frequency import FrequencyResponse, frozen_frequency_response
 from .lmi import INFEASIBLE, SOLVED, Attempt, LmiSolution, solve_lmi
-from .loop import SampledLoop, sampled_loop
+from .loop import LoopSettings, SampledLoop, sampled_loop
+from .operating import box_equilibria
 from .refine import Refinement, refine_bmi
 from .verify import Certificate, Check, Verification, VerificationSetup, verify_design
 
@@ -431,10 +433,24 @@ def domain_problem(ctx: ModelContext) -> DomainProblem:
     if ctx.f_range is None:
         raise SpecError("design.domain: auto needs the force range of the experiment, and this force input gives "
                         "none here; allowed: design.f_min_N and design.f_max_N, or an explicit domain")
-    return DomainProblem(ctx.plant, ctx.profile, ctx.shaping, spec.v_max_kV, f.kind,
-                         (float(min(ctx.f_range)), float(max(ctx.f_range))),
-                         float(f.frequency_hz) if f.kind == "sine" else None, float(f.amplitude_N), ctx.fit_range_mm,
-                         d.search_grid_points, d.grid_points, float(d.domain_gain_limit))
+    f_range = (float(min(ctx.f_range)), float(max(ctx.f_range)))
+    dp = DomainProblem(ctx.plant, ctx.profile, ctx.shaping, spec.v_max_kV, f.kind, f_range,
+                       float(f.frequency_hz) if f.kind == "sine" else None, float(f.amplitude_N), ctx.fit_range_mm,
+                       d.search_grid_points, d.grid_points, float(d.domain_gain_limit))
+    box = box_from_spec(spec)
+    if box is None:
+        return dp
+    # the operating points the certificate checks over the box (verification's sample; independent of K)
+    u = spec.uncertainty
+    smp = sample_box(box, u.samples, u.max_vertices, u.seed)
+    truths = [plant_at(ctx.plant, box, v) for v in smp.values]
+    core = desired_core(dp)
+    eq = box_equilibria(truths, ctx.plant, ctx.profile, LoopSettings.from_spec(spec), f_range, core)
+    if eq.j_lo < 0:  # no sampled plant has an equilibrium in the scan: the certificate will say so
+        return dp
+    return dataclasses.replace(dp, box_equilibria_mm=(eq.y_lo_mm, eq.y_hi_mm),
+                               box_equilibria_why=(f"sample {eq.j_lo}, {smp.describe(eq.j_lo)}",
+                                                   f"sample {eq.j_hi}, {smp.describe(eq.j_hi)}"))
 
 
 def auto_domain_bounds(loaded: LoadedSpec) -> tuple[tuple[float, float], tuple[float, str], tuple[float, str]]:
@@ -445,7 +461,7 @@ def auto_domain_bounds(loaded: LoadedSpec) -> tuple[tuple[float, float], tuple[f
     dp = domain_problem(model_context(loaded))
     core = desired_core(dp)
     lo, lo_why, hi, hi_why = search_limits(dp, core)
-    return (max(lo, core[0] - AUTO_MIN_MARGIN_MM), min(hi, core[1] + AUTO_MIN_MARGIN_MM)), (lo, lo_why), (hi, hi_why)
+    return start_domain(dp, core, lo, hi), (lo, lo_why), (hi, hi_why)
 
 
 def auto_start_domain(loaded: LoadedSpec) -> tuple[float, float]:
@@ -673,8 +689,6 @@ def _worst_plant_statics(setup: VerificationSetup, ver: Verification, profile: P
     smp = setup.samples
     if ver.worst_sample is None or smp is None:
         return None, "", ()
-    from ..model.uncertainty import plant_at
-
     j = ver.worst_sample
     label = f"plant sample {j} ({smp.describe(j)})"
     st = static_analysis(plant_at(setup.plant, smp.box, smp.values[j]), profile, v_max, scan, f_range,
