@@ -397,16 +397,29 @@ class Mode(StrEnum):
     rig = "rig"
 
 
+class Truth(StrEnum):
+    nominal = "nominal"
+    worst_case = "worst-case"
+
+
+TRUTH_HELP = ("The plant the emulation integrates: the spec's (nominal), or the verification's worst-case plant "
+              "of the uncertainty box (worst-case: calibration, observer and K stay nominal; the runs go to "
+              "traces.worst-case.h5).")
+
+
 @command()
 def simulate(out: Output, targets: list[str] | None = TARGETS_ARG,
              all_: bool = typer.Option(False, "--all", help="Every experiment under --out."),
              mode: Mode | None = typer.Option(None, "--mode", help="Run one mode only (default: the spec's modes).",
                                               show_default=False),
              results: Path = OUT_OPT,
-             force: bool = typer.Option(False, "--force", help="Use a design even if the spec changed since.")):
+             force: bool = typer.Option(False, "--force", help="Use a design even if the spec changed since."),
+             truth: Truth = typer.Option(Truth.nominal, "--truth", help=TRUTH_HELP)):
     """Emulate the experiment (ideal and rig modes) against the stored design; writes traces.h5.
 
     Example: dea-ic design specs/fig8a.yaml && dea-ic simulate
+
+    Example: dea-ic simulate fig9c-robust --mode rig --truth worst-case
     """
     from .pipeline import raise_if_aborted, simulate_step
     from .views import run_data, run_lines
@@ -418,7 +431,8 @@ def simulate(out: Output, targets: list[str] | None = TARGETS_ARG,
             def progress(m, duration_s, exp=exp, bar=bar):
                 task = bar.task(f"{exp.name} {m}", total=duration_s, unit="s")
                 return task.update
-            res = simulate_step(exp, results, [mode.value] if mode else None, force, progress=progress)
+            res = simulate_step(exp, results, [mode.value] if mode else None, force, progress=progress,
+                                truth=truth.value)
         for n in res.notes:
             out.note(n)
         for w in res.warnings:
@@ -450,7 +464,10 @@ def report(out: Output, targets: list[str] | None = TARGETS_ARG,
            compose: Path | None = typer.Option(None, "--compose", metavar="FILE", show_default=False,
                                                help="Instead: one figure of the runs of every target, like the "
                                                     "paper's Fig. 8 (a)-(d), written to FILE."),
-           force: bool = typer.Option(False, "--force", help="Report even if the results are stale.")):
+           force: bool = typer.Option(False, "--force", help="Report even if the results are stale."),
+           truth: Truth = typer.Option(Truth.nominal, "--truth",
+                                       help="worst-case: the run figures of traces.worst-case.h5 (written by "
+                                            "'simulate --truth worst-case') into figures/worst-case/.")):
     """Write the figures from design.h5 and traces.h5; never recomputes.
 
     Example: dea-ic report results/fig8a --format pdf --size double
@@ -461,6 +478,8 @@ def report(out: Output, targets: list[str] | None = TARGETS_ARG,
 
     exps = _targets(targets, all_, results)
     if compose is not None:
+        if truth != Truth.nominal:
+            raise UsageError("--truth: --compose draws the nominal runs only; allowed with --compose: nominal")
         with out.progress() as bar:
             bar.task(f"composing {len(exps)} experiments")
             path, notes = compose_step([e for e, _ in exps], compose, fmt.value, size.value, force)
@@ -474,13 +493,14 @@ def report(out: Output, targets: list[str] | None = TARGETS_ARG,
         out.line(f"experiment: {exp.name}" + (" (current)" if is_current else ""))
         with _lock(out, exp, "report"), out.progress() as bar:
             task = bar.task(f"{exp.name} figures", total=2, unit="sets")
-            res = report_step(exp, force, fmt=fmt.value, size=size.value, on_set=task.advance)
+            res = report_step(exp, force, fmt=fmt.value, size=size.value, on_set=task.advance, truth=truth.value)
         for n in res.notes:
             out.note(n)
-        done.append({"name": exp.name, "figures": [out.path(p) for p in res.paths],
-                     "traces_file": out.path(exp.traces_path)})
+        traces = exp.traces_path_for(truth.value)
+        done.append({"name": exp.name, "figures": [out.path(p) for p in res.paths], "truth": truth.value,
+                     "traces_file": out.path(traces)})
         out.lines(f"  {out.path(p)}" for p in res.paths)
-        out.line(f"  {out.path(exp.traces_path)} (the traces and the design they used, written by simulate)")
+        out.line(f"  {out.path(traces)} (the traces and the design they used, written by simulate)")
 
 
 @command()

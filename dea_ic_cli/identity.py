@@ -46,7 +46,7 @@ from .workspace import atomic_write_text
 MANIFEST_FILE = "manifest.json"
 MANIFEST_FORMAT = "dea-ic/manifest"
 MANIFEST_VERSION = 1
-STEPS = ("design", "simulate", "report")
+STEPS = ("design", "simulate", "report", "simulate.worst-case", "report.worst-case")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -38,6 +38,7 @@ if TYPE_CHECKING:
 
     from .design.synthesis import Design
     from .io.hdf5 import DesignFile
+    from .model.plant import Plant
     from .model.statics import Statics
     from .model.uncertainty import BoxStatics
     from .sim.trace import Metrics
@@ -191,6 +192,9 @@ class SimulateOutcome:
     warnings: list[str] = field(default_factory=list)
     metrics: dict[str, Metrics] = field(default_factory=dict)
     statuses: dict[str, tuple[str, str, float, float]] = field(default_factory=dict)
+    truth: str = "nominal"
+    truth_parameters: dict[str, float] = field(default_factory=dict)
+    traces_path: Path | None = None
 
 
 class _ReportingSink:
@@ -211,13 +215,43 @@ class _ReportingSink:
         self._sink.end(status, message)
 
 
+def worst_case_truth(design: Design, spec, plant, where: str) -> tuple[Plant, dict[str, float], str]:
+    """The verification's worst-case plant of ``spec.uncertainty`` for ``design``: (plant, its
+    parameter values, a description).  UsageError (exit 2) when the spec has no uncertainty box or
+    the stored verification has no worst-case sample of it."""
+    import numpy as np
+
+    from .model.uncertainty import box_from_spec, plant_at
+
+    box = box_from_spec(spec)
+    if box is None:
+        raise UsageError(f"--truth: 'worst-case' needs an uncertainty box, and {where} has no uncertainty: "
+                         f"section; allowed: nominal, or a spec with uncertainty.parameters")
+    v = design.verification
+    if v is None or v.worst_sample is None or v.uncertain_samples is None:
+        raise UsageError("--truth: 'worst-case': the stored design's verification holds no worst-case plant of the "
+                         "box; rerun 'dea-ic design'")
+    names = tuple(v.uncertain_parameter_names or ())
+    if names != box.names:
+        raise UsageError(f"--truth: 'worst-case': the stored verification's parameters {', '.join(names)} are not "
+                         f"the spec's box ({', '.join(box.names)}); rerun 'dea-ic design'")
+    values = np.asarray(v.uncertain_samples[v.worst_sample], dtype=float)
+    pars = {n: float(x) for n, x in zip(names, values)}
+    what = (f"worst-case plant of the box, sample {v.worst_sample} ("
+            + ", ".join(f"{n} = {x:.4g}" for n, x in pars.items()) + ")")
+    return plant_at(plant, box, values), pars, what
+
+
 def simulate_step(exp: Experiment, out: Path, modes: list[str] | None = None, force: bool = False,
-                  progress: RunProgress | None = None) -> SimulateOutcome:
+                  progress: RunProgress | None = None, truth: str = "nominal") -> SimulateOutcome:
     """Run the emulated experiment(s) of ``exp`` against its design; writes traces.h5.
 
     Designs first when no design.h5 exists.  Runs that diverged or left the design domain are
     stored like the others; :func:`raise_if_aborted` turns them into an error.  ``progress``
-    (optional) hears how far each run got.
+    (optional) hears how far each run got.  ``truth`` 'worst-case' runs the emulation on the
+    verification's worst-case plant of the uncertainty box (:func:`worst_case_truth`) while the
+    calibration, the observer and K stay those of the nominal plant, and writes
+    traces.worst-case.h5 (the nominal traces.h5 is left as it is).
     """
     from .design.synthesis import model_from_spec
     from .io.hdf5 import TracesWriter, read_design
@@ -245,25 +279,34 @@ def simulate_step(exp: Experiment, out: Path, modes: list[str] | None = None, fo
     run_modes = list(modes or spec.simulation.modes)
     check_run_memory(loaded, run_modes)
     plant, profile, shaping = model_from_spec(loaded)
+    truth_plant, pars = plant, {}
+    if truth != "nominal":
+        truth_plant, pars, what = worst_case_truth(design, spec, plant, str(loaded.path or loaded.name))
+        outcome.notes.append(f"truth: the {what}; the calibration, the observer and K are the nominal plant's")
+    outcome.truth, outcome.truth_parameters = truth, pars
+    traces_path = outcome.traces_path = exp.traces_path_for(truth)
     base_dir = loaded.path.parent if loaded.path else None
     with naming_spec(loaded):
         outcome.warnings += force_input_warnings(loaded, base_dir)
-        outcome.warnings += reference_region_warnings(loaded, plant, profile, base_dir, design.y_domain_mm, run_modes)
-    with TracesWriter(exp.traces_path, loaded, inputs, design, df.design_sha256,
+        outcome.warnings += reference_region_warnings(loaded, truth_plant, profile, base_dir, design.y_domain_mm,
+                                                      run_modes)
+    with TracesWriter(traces_path, loaded, inputs, design, df.design_sha256,
                       spec.simulation.storage_dtype, stale_chain="; ".join(chain)) as writer:
         for mode in run_modes:
             with naming_spec(loaded):
-                setup = build_setup(plant, profile, shaping, design.K, spec.v_max_kV, spec.force, spec.simulation,
-                                    spec.sensing, spec.rig, mode, design.y_domain_mm, base_dir=base_dir)
+                setup = build_setup(truth_plant, profile, shaping, design.K, spec.v_max_kV, spec.force,
+                                    spec.simulation, spec.sensing, spec.rig, mode, design.y_domain_mm,
+                                    base_dir=base_dir, model=plant)
                 sink = writer.sink if progress is None else _ReportingSink(writer.sink, progress(
                     mode, spec.simulation.duration_s))
                 res = run(setup, sink)  # streamed to the file chunk by chunk; metrics at the full rate
-            writer.finish_run(trace_of(setup, res), res.metrics)
+            writer.finish_run(trace_of(setup, res, truth=truth, truth_parameters=pars), res.metrics)
             outcome.metrics[mode] = res.metrics
             outcome.warnings += [f"{mode}: {w}" for w in run_warnings(res.metrics.saturation_share,
                                                                       res.metrics.settling_times_s)]
             outcome.statuses[mode] = (res.status, res.message, res.wall_s, res.t_end_s)
-    record_step(exp.results_dir, "simulate", simulation_key(inputs, df.design_sha256, run_modes), [exp.traces_path])
+    step = "simulate" if truth == "nominal" else f"simulate.{truth}"
+    record_step(exp.results_dir, step, simulation_key(inputs, df.design_sha256, run_modes), [traces_path])
     return outcome
 
 
@@ -409,7 +452,7 @@ def raise_if_aborted(outcome: SimulateOutcome) -> None:
     if aborted:
         detail = "; ".join(f"{m}: {s} ({msg})" for m, (s, msg) in aborted.items())
         raise SimulationAborted(f"{outcome.exp.name}: run stopped early, traces kept in "
-                                f"{outcome.exp.traces_path}: {detail}")
+                                f"{outcome.traces_path or outcome.exp.traces_path}: {detail}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -420,9 +463,10 @@ class ReportOutcome:
     notes: list[str] = field(default_factory=list)
 
 
-def _stored_results(exp: Experiment, force: bool, need_traces: bool = True):
+def _stored_results(exp: Experiment, force: bool, need_traces: bool = True, truth: str = "nominal"):
     """(design file, traces file or None, notes) of an experiment, with the staleness rules of
-    :mod:`dea_ic_cli.identity` applied (StaleResultError unless ``force``)."""
+    :mod:`dea_ic_cli.identity` applied (StaleResultError unless ``force``); the traces of the
+    ``truth`` runs (:meth:`~dea_ic_cli.workspace.Experiment.traces_path_for`)."""
     from .io.hdf5 import read_design, read_traces
 
     if not exp.design_path.exists():
@@ -436,27 +480,39 @@ def _stored_results(exp: Experiment, force: bool, need_traces: bool = True):
                                                   force)
         notes += chain + failed_note
     # every check before the first figure is written: a stale or damaged traces.h5 leaves the figures as they were
-    if not exp.traces_path.exists():
+    traces_path = exp.traces_path_for(truth)
+    if not traces_path.exists():
         if need_traces:
-            raise UsageError(f"{exp.name}: there is no traces.h5: run 'dea-ic simulate' first")
+            how = "" if truth == "nominal" else f" --truth {truth}"
+            raise UsageError(f"{exp.name}: there is no {traces_path.name}: run 'dea-ic simulate{how}' first")
         return df, None, notes
-    tf = read_traces(exp.traces_path)
+    tf = read_traces(traces_path)
     notes += check_traces_for_design(exp.name, df, tf, force)
     return df, tf, notes
 
 
 def report_step(exp: Experiment, force: bool = False, fmt: str = "png", size: str = "screen",
-                on_set=None) -> ReportOutcome:
+                on_set=None, truth: str = "nominal") -> ReportOutcome:
     """Figures from the stored results only (never recomputes): design figures from design.h5,
     run figures from traces.h5 (the deliverable, written by simulate).
 
     Every check (staleness, damaged files) runs before the first figure is written.  ``fmt``
     (png, pdf, svg) and ``size`` (screen, single, double: :class:`~dea_ic_cli.io.figures.FigureStyle`)
-    choose the files; ``on_set()`` is called after each of the two sets of figures.
+    choose the files; ``on_set()`` is called after each of the two sets of figures.  ``truth``
+    'worst-case' draws the run figures of traces.worst-case.h5 into figures/worst-case/ (the
+    design figures are the nominal report's).
     """
     from .io.figures import FigureStyle, design_figures, simulation_figures
 
     style = FigureStyle(size=size, fmt=fmt)
+    if truth != "nominal":  # the runs on another truth: their figures only, in figures/<truth>/
+        df, tf, notes = _stored_results(exp, force, truth=truth)
+        paths = list(simulation_figures(tf.design, tf.runs, tf.metrics, tf.name, exp.figures_dir_for(truth), style))
+        if on_set is not None:
+            on_set()
+        sim_key = simulation_key(tf.inputs, tf.design_sha256, list(tf.runs))
+        record_step(exp.results_dir, f"report.{truth}", report_key(df.design_sha256, sim_key), paths)
+        return ReportOutcome(exp, [Path(p) for p in paths], notes)
     df, tf, notes = _stored_results(exp, force, need_traces=False)
     paths = list(design_figures(df.design, df.name, exp.figures_dir, style))
     if on_set is not None:

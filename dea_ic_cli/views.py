@@ -204,7 +204,17 @@ def run_data(res) -> dict[str, Any]:
         status, msg, wall, t_end = res.statuses[m]
         runs[m] = {"status": str(status), "message": msg, "simulated_s": float(t_end), "wall_s": float(wall),
                    "metrics": dataclasses.asdict(met), "settling": settling_stats(met.settling_times_s)}
-    return {"name": res.exp.name, "traces_file": show_path(res.exp.traces_path), "runs": runs}
+    path = res.traces_path or res.exp.traces_path
+    return {"name": res.exp.name, "traces_file": show_path(path), "truth": res.truth,
+            "truth_parameters": dict(res.truth_parameters), "runs": runs}
+
+
+def truth_text(truth: str, parameters: dict[str, float]) -> str:
+    """'nominal plant' or 'worst-case plant (C10_MPa = 0.153, E_v_MPa = 0.27)'."""
+    if truth == "nominal" and not parameters:
+        return "nominal plant"
+    return f"{truth} plant" + (" (" + ", ".join(f"{n} = {v:.4g}" for n, v in parameters.items()) + ")"
+                               if parameters else "")
 
 
 def run_lines(res, verbose: bool = False) -> list[str]:
@@ -212,7 +222,7 @@ def run_lines(res, verbose: bool = False) -> list[str]:
     for m, met in res.metrics.items():
         status, msg, wall, t_end = res.statuses[m]
         lines.append(f"  {m:5s} {status}: {t_end:.2f} s simulated in {wall:.2f} s wall "
-                     f"({t_end / max(wall, 1e-9):.0f}x real time)")
+                     f"({t_end / max(wall, 1e-9):.0f}x real time), truth: {truth_text(res.truth, res.truth_parameters)}")
         sensing = ("y measured (ideal mode)" if m == "ideal"
                    else f"sensing RMS {met.sensing_rms_mm * 1e3:.1f} um")
         lines.append(f"        RMS e_i {met.rms_e_i_mm * 1e3:.1f} um, peak {met.peak_e_i_mm * 1e3:.1f} um, stroke "
@@ -223,7 +233,7 @@ def run_lines(res, verbose: bool = False) -> list[str]:
             lines.append(f"        {st}")
             if verbose:
                 lines += settling_details(met.settling_times_s, "        ")
-    lines.append(f"  -> {show_path(res.exp.traces_path)}")
+    lines.append(f"  -> {show_path(res.traces_path or res.exp.traces_path)}")
     return lines
 
 

@@ -49,6 +49,10 @@ DEFAULT_OUT = Path("results")
 CURRENT_FILE = ".current"
 DESIGN_FILE, TRACES_FILE, FIGURES_DIR = "design.h5", "traces.h5", "figures"
 FAILED_DESIGN_FILE = "design.failed.h5"
+TRUTHS = ("nominal", "worst-case")
+"""Truth plants of ``simulate --truth``: the spec's plant, or the verification's worst-case plant of
+the uncertainty box (its runs go to ``traces.worst-case.h5`` and its figures to
+``figures/worst-case/``, beside the nominal ones)."""
 LOCK_FILE = ".lock"
 
 LOCK_TIMEOUT_S = 600.0
@@ -85,6 +89,14 @@ class Experiment:
     @property
     def figures_dir(self) -> Path:
         return self.results_dir / FIGURES_DIR
+
+    def traces_path_for(self, truth: str = "nominal") -> Path:
+        """traces.h5 for the nominal truth, traces.<truth>.h5 for another (:data:`TRUTHS`)."""
+        return self.traces_path if truth == "nominal" else self.results_dir / f"traces.{truth}.h5"
+
+    def figures_dir_for(self, truth: str = "nominal") -> Path:
+        """figures/ for the nominal truth, figures/<truth>/ for another."""
+        return self.figures_dir if truth == "nominal" else self.figures_dir / truth
 
     @property
     def failed_design_path(self) -> Path:

@@ -176,7 +176,23 @@ def _mode_color(mode: str, k: int) -> str:
 def _mode_label(mode: str, run: Trace, style: FigureStyle) -> str:
     lab = {"ideal": style.label("ideal (simulation)", "ideal"),
            "rig": style.label("rig (emulated experiment)", "rig")}.get(mode, mode)
+    if run.truth != "nominal":
+        lab += f", {run.truth} truth"
     return lab if _completed(run) else f"{lab}, {run.status}"
+
+
+def _truth_notes(runs: list[tuple[str, Trace]]) -> list[str]:
+    """A title line naming a truth plant other than the nominal one (none for nominal runs)."""
+    out = []
+    for _, run in runs:
+        if run.truth == "nominal":
+            continue
+        pars = ", ".join(f"{n} = {v:.4g}" for n, v in run.truth_parameters.items())
+        line = (f"truth: {run.truth} plant" + (f" ({pars})" if pars else "")
+                + "; model, calibration, observer and K: the nominal plant's")
+        if line not in out:
+            out.append(line)
+    return out
 
 
 def _envelope(t: np.ndarray, x: np.ndarray, n_max: int = MAX_LINE_POINTS) -> tuple[np.ndarray, np.ndarray]:
@@ -933,7 +949,7 @@ def _run_figure(design: Design, runs: list[tuple[str, Trace]], metrics: dict[str
         head = (f"{spec_name}: interaction control, {d.profile_kind} profile (k* = {d.k_star_N_per_mm:g} N/mm, "
                 f"y0* = {d.y0_star_mm:g} mm); "
                 + ", ".join(_mode_label(m, r, style) for m, r in runs))
-        fig.suptitle("\n".join([head] + _stop_notes(runs)), fontsize=10)
+        fig.suptitle("\n".join([head] + _truth_notes(runs) + _stop_notes(runs)), fontsize=10)
         for ax in axs.ravel()[:3]:
             _legend_below(ax)
         _legend_below(axs[1, 1], ncol=3)
@@ -948,7 +964,8 @@ def _sensing_figure(design: Design, runs: list[tuple[str, Trace]], metrics: dict
     fig = _figure(style, (13, 11), 6.2, 6.8)
     axs = fig.subplots(4, 1, sharex=True)
     if not style.paper:
-        fig.suptitle("\n".join([f"{spec_name}: self-sensing and voltage"] + _stop_notes(runs)), fontsize=10)
+        fig.suptitle("\n".join([f"{spec_name}: self-sensing and voltage"] + _truth_notes(runs) + _stop_notes(runs)),
+                     fontsize=10)
     for ax in axs:
         _shade_warmup(ax, metrics, label="warm-up" if ax is axs[0] else None)
     sensed = [(m, r) for m, r in runs if _has_sensing(r)]

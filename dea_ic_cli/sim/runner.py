@@ -229,14 +229,16 @@ def run(setup: RunSetup, sink: TraceSink, chunk_samples: int = CHUNK_SAMPLES) ->
 
 
 def trace_of(setup: RunSetup, result: RunResult, time_s: np.ndarray | None = None,
-             signals: dict[str, np.ndarray] | None = None) -> Trace:
+             signals: dict[str, np.ndarray] | None = None, truth: str = "nominal",
+             truth_parameters: dict[str, float] | None = None) -> Trace:
     """The :class:`Trace` of a run: mode, status, rates, scheme, decimation and wall time from
     ``setup`` and ``result``, with the given samples (none: the trace of a run whose samples a
-    sink has stored elsewhere)."""
+    sink has stored elsewhere), and which truth plant it ran on (``Trace.truth``)."""
     return Trace(mode=setup.mode, time_s=np.zeros(0) if time_s is None else time_s,
                  signals={} if signals is None else signals, status=result.status, message=result.message,
                  rates_hz=dict(setup.rates_hz), decimate=setup.decimate, scheme=setup.scheme, wall_s=result.wall_s,
-                 seed=int(setup.noise.seed))
+                 seed=int(setup.noise.seed), truth=truth,
+                 truth_parameters={} if truth_parameters is None else dict(truth_parameters))
 
 
 def run_in_memory(setup: RunSetup, chunk_samples: int = CHUNK_SAMPLES) -> tuple[Trace, RunResult]:

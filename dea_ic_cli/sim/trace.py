@@ -75,6 +75,12 @@ class Trace:
     seed: int = field(default=0, metadata=declared(
         "-", "simulation.seed of the run: the seed its noise streams (voltage, current, load cell) are spawned "
         "from"))
+    truth: str = field(default="nominal", metadata=declared(
+        "-", "the plant the emulation integrated: 'nominal' (the spec's plant), 'worst-case' (the verification's "
+        "worst-case plant of the uncertainty box, dea-ic simulate --truth worst-case) or 'drawn' (a Monte-Carlo "
+        "draw); the model of the calibration and the observer is the nominal plant in every case"))
+    truth_parameters: dict[str, float] = field(default_factory=dict, metadata=declared(
+        "per parameter", "the truth's values of the uncertain plant parameters (empty for the nominal truth)"))
 
     @property
     def units(self) -> dict[str, str]:

@@ -265,15 +265,16 @@ def _emulate(task: MonteCarloTask, nom: _Nominal, truth_loaded, truth) -> tuple[
         lambda: _traces_writer(task.traces_path, truth_loaded, task.design_path),
         lambda mode: build_setup(truth, nom.profile, nom.shaping, np.asarray(task.K), ts.v_max_kV, ts.force,
                                  ts.simulation, ts.sensing, ts.rig, mode, task.y_domain_mm,
-                                 base_dir=_base_dir(task.spec_path), model=nom.plant))
+                                 base_dir=_base_dir(task.spec_path), model=nom.plant), truth="drawn")
 
 
 def _run_modes(modes, traces_path: str, open_writer: Callable[[], Any],
-               setup_of: Callable[[str], Any]) -> tuple[list[dict[str, Any]], str]:
+               setup_of: Callable[[str], Any], truth: str = "nominal") -> tuple[list[dict[str, Any]], str]:
     """Run each mode (``setup_of(mode)`` its RunSetup) and return a table row per mode, with the path
     of the traces file when ``traces_path`` is given (``open_writer()`` opens it).  A mode that
     cannot run is its row's error; a traces file that cannot be written leaves the metrics standing,
-    each row saying why the traces were not stored (and the path is then '')."""
+    each row saying why the traces were not stored (and the path is then '').  ``truth`` is what the
+    stored traces record as their truth plant (``Trace.truth``)."""
     from ..sim.runner import run, trace_of
 
     rows: list[dict[str, Any]] = []
@@ -290,7 +291,7 @@ def _run_modes(modes, traces_path: str, open_writer: Callable[[], Any],
                 rows.append(_error_runs([mode], _reason(exc))[0])
                 continue
             if writer:
-                writer.finish_run(trace_of(setup, res), res.metrics)
+                writer.finish_run(trace_of(setup, res, truth=truth), res.metrics)
             rows.append(run_row(mode, res))
         if writer:
             writer.__exit__(None, None, None)
