@@ -282,7 +282,8 @@ def simulate_step(exp: Experiment, out: Path, modes: list[str] | None = None, fo
     truth_plant, pars = plant, {}
     if truth != "nominal":
         truth_plant, pars, what = worst_case_truth(design, spec, plant, str(loaded.path or loaded.name))
-        outcome.notes.append(f"truth: the {what}; the calibration, the observer and K are the nominal plant's")
+        outcome.notes.append(f"truth: the {what}; K and the controller's model of the plant (the self-sensing "
+                             f"calibration, the observer) stay nominal")
     outcome.truth, outcome.truth_parameters = truth, pars
     traces_path = outcome.traces_path = exp.traces_path_for(truth)
     base_dir = loaded.path.parent if loaded.path else None
