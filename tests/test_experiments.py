@@ -27,6 +27,8 @@ STORAGE_DECIMATION = 20
 SINE = ("fig8a", "fig8c", "fig9a", "fig9c", "identified")
 AM_SQUARE = ("fig8b", "fig8d", "fig9b", "fig9d")
 MSD = ("fig10a", "fig10b", "fig10c")
+ROBUST = {"fig9d-robust": "fig9d"}
+"""Robust specs (an uncertainty box) and the shipped spec whose profile and sensing they share."""
 
 RMS_ERROR_SHARE_OF_STROKE = 0.10
 SETTLING_LIMIT_S = 0.5
@@ -104,7 +106,11 @@ def test_sine_experiments_follow_the_desired_curve(results, name):
         assert m.rms_e_i_mm < RMS_ERROR_SHARE_OF_STROKE * m.stroke_mm, mode
 
 
-@pytest.mark.parametrize("name", AM_SQUARE)
+def test_every_shipped_spec_is_checked_for_its_kind():
+    assert sorted(SINE + AM_SQUARE + MSD + tuple(ROBUST)) == sorted(p.stem for p in SPECS.glob("*.yaml"))
+
+
+@pytest.mark.parametrize("name", AM_SQUARE + tuple(ROBUST))
 def test_am_square_error_settles_after_each_step(results, name):
     _, _, metrics = _runs(results[0], name)
     for mode in ("ideal", "rig"):
@@ -112,11 +118,22 @@ def test_am_square_error_settles_after_each_step(results, name):
         assert st.size >= 15 and np.all(np.isfinite(st)) and st.max() < SETTLING_LIMIT_S, (mode, st)
 
 
-@pytest.mark.parametrize("name", sorted(p.stem for p in SPECS.glob("*.yaml")))
+@pytest.mark.parametrize("name", SINE + AM_SQUARE + MSD)
 def test_self_sensing_error_is_a_few_percent_of_the_stroke(results, name):
     _, _, metrics = _runs(results[0], name)
     m = metrics["rig"]
     assert m.sensing_rms_mm < SENSING_SHARE_OF_STROKE * m.stroke_mm
+
+
+@pytest.mark.parametrize("name", sorted(ROBUST))
+def test_a_robust_spec_senses_no_worse_than_its_nominal_sibling(results, name):
+    """The box's common force window is narrower (fig9d-robust: 0.027-0.052 N against fig9d's
+    0.013-0.050 N), so its stroke is smaller and the share of the stroke is no measure of the
+    sensing: the self-sensing error itself must be no larger than that of the shipped spec with the
+    same profile, probe and RLS (fig9d runs the observer, fig9d-robust the filtered derivative)."""
+    _, _, metrics = _runs(results[0], name)
+    _, _, sibling = _runs(results[0], ROBUST[name])
+    assert metrics["rig"].sensing_rms_mm <= sibling["rig"].sensing_rms_mm
 
 
 @pytest.mark.parametrize("name", MSD)
