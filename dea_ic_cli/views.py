@@ -257,6 +257,7 @@ def _box_windows_data(w, f_range) -> dict[str, Any]:
                             "kind": w.labels[j]} for j in w.binding_lo],
             "binding_hi": [{"plant": int(j), "parameters": dict(zip(w.names, map(float, w.values[j]))),
                             "kind": w.labels[j]} for j in w.binding_hi],
+            "tied_lo": list(w.tied_lo), "tied_hi": list(w.tied_hi),
             "force_range_inside": None if f_range is None else bool(w.covers(*f_range))}
 
 
@@ -280,8 +281,10 @@ def box_statics_lines(box, f_range) -> list[str]:
         for k, (a, b) in enumerate(w.windows_N):
             if b <= 0:
                 continue
-            lines.append(f"    {a:.4g} N set by {w.describe(w.binding_lo[k])}; {b:.4g} N set by "
-                         f"{w.describe(w.binding_hi[k])}")
+            def alike(n):
+                return f" and {n} other plant{'s' if n > 1 else ''} alike" if n else ""
+            lines.append(f"    {a:.4g} N set by {w.describe(w.binding_lo[k])}{alike(w.tied_lo[k])}; {b:.4g} N set by "
+                         f"{w.describe(w.binding_hi[k])}{alike(w.tied_hi[k])}")
     if f_range is not None:
         lo, hi = f_range
         if box.usable.covers(lo, hi):

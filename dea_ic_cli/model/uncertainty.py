@@ -224,6 +224,10 @@ class BoxWindows:
         "-", "per window, the plant whose own window sets its upper end"))
     per_plant_N: tuple[np.ndarray, ...] = field(metadata=declared(
         "N", "each plant's own windows (n_j, 2), in the order of values", "(2), (9)"))
+    tied_lo: tuple[int, ...] = field(default=(), metadata=declared(
+        "-", "per window, how many other plants have the same lower end (within WINDOW_EDGE_TOL_N)"))
+    tied_hi: tuple[int, ...] = field(default=(), metadata=declared(
+        "-", "per window, how many other plants have the same upper end"))
 
     def describe(self, j: int) -> str:
         """'C10_MPa = 0.153, E_v_MPa = 0.33 (vertex)' for plant row j."""
@@ -254,7 +258,7 @@ def box_force_windows(nominal: Plant, samples: PlantSample, profile, v_lo_kV: fl
     common = per[0]
     for w in per[1:]:
         common = intersect_windows(common, w)
-    lo_j, hi_j = [], []
+    lo_j, hi_j, tie_lo, tie_hi = [], [], [], []
     for a, b in common:
         lows, highs = [], []
         for w in per:  # the interval of each plant that holds this window (one does: it is an intersection)
@@ -263,8 +267,10 @@ def box_force_windows(nominal: Plant, samples: PlantSample, profile, v_lo_kV: fl
             highs.append(w[k, 1])
         lo_j.append(int(np.argmax(lows)))
         hi_j.append(int(np.argmin(highs)))
+        tie_lo.append(int(np.count_nonzero(np.abs(np.array(lows) - a) <= WINDOW_EDGE_TOL_N)) - 1)
+        tie_hi.append(int(np.count_nonzero(np.abs(np.array(highs) - b) <= WINDOW_EDGE_TOL_N)) - 1)
     return BoxWindows(box.names, values, labels, (float(v_lo_kV), float(v_hi_kV)), common, tuple(lo_j), tuple(hi_j),
-                      per)
+                      per, tuple(tie_lo), tuple(tie_hi))
 
 
 @dataclass(frozen=True)
