@@ -34,7 +34,11 @@ import errno
 import importlib.metadata
 import io
 import logging
+import os
+import zlib
+from collections import deque
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -43,6 +47,7 @@ from typing import Any
 
 import h5py
 import numpy as np
+from numba import njit
 
 from ..declare import declaration, declared
 from ..design.integrity import structural_findings
@@ -68,6 +73,27 @@ VERSIONED_PACKAGES = ("numpy", "scipy", "cvxpy", "clarabel", "h5py", "numba")
 TRACE_CHUNK_SAMPLES = 1 << 16
 """Chunk length of the streamed trace datasets (64 Ki samples: 512 KiB of float64 before
 compression), large enough for gzip to work well, small enough to append in bounded memory."""
+
+TRACE_COMPRESSION: dict[str, Any] = dict(compression="gzip", compression_opts=4, shuffle=True)
+"""Filter pipeline declared on the trace datasets (byte shuffle, then deflate): what a reader
+undoes.  :class:`H5TraceSink` applies it itself (:func:`shuffle_deflate`)."""
+
+TRACE_DEFLATE_LEVEL = 4
+"""zlib level of the trace chunks (the level the pipeline declares)."""
+
+TRACE_DEFLATE_STRATEGY = zlib.Z_RLE
+"""zlib strategy of the trace chunks: run-length matches only.  On fig8a's shuffled traces it
+compresses 3x faster than the default strategy (about 200 against 60 MB/s per core) for a file
+8 % larger in float64 (40 against 37 MB for the 20 s rig run) and 28 % larger in float32 (18
+against 14 MB): the noisy low mantissa bytes have no long matches to find, the runs of held and
+constant signals are what compresses."""
+
+TRACE_DEFLATE_WORKERS = max(1, min(4, os.cpu_count() or 1))
+"""Threads compressing trace chunks while the simulation computes the next ones."""
+
+TRACE_PENDING_ROWS = 2
+"""At most this many chunks per dataset wait for compression before ``append`` waits for the
+oldest: bounds the memory of a run, whatever its length."""
 
 STORAGE_DTYPES = {"float64": np.float64, "float32": np.float32}
 
@@ -361,30 +387,110 @@ def write_design(path: str | Path, loaded: LoadedSpec, inputs: SpecIdentity, des
 # ---------------------------------------------------------------------------------------------
 # traces.h5
 # ---------------------------------------------------------------------------------------------
+@njit(cache=True, nogil=True)
+def shuffle_into(x: np.ndarray, stage: np.ndarray, fill: int) -> None:
+    """Write samples ``x`` into a shuffled chunk from position ``fill``, in the stage's storage type.
+
+    Parameters
+    ----------
+    x : (m,) float64
+        Samples; m <= chunk length - ``fill``.
+    stage : (itemsize, chunk length) uint8
+        The chunk as HDF5's shuffle filter lays it out: row j holds byte j (little-endian order)
+        of every element.  itemsize 8 stores float64, 4 stores float32 (``x`` rounded to the
+        nearest float32, as a NumPy or HDF5 conversion rounds it).
+    fill : int
+        Elements of the chunk already written.
+    """
+    m = x.shape[0]
+    if stage.shape[0] == 8:
+        w64 = x.view(np.uint64)
+        for i in range(m):
+            w = w64[i]
+            for j in range(8):
+                stage[j, fill + i] = (w >> np.uint64(8 * j)) & np.uint64(0xFF)
+    else:
+        w32 = x.astype(np.float32).view(np.uint32)
+        for i in range(m):
+            w = w32[i]
+            for j in range(4):
+                stage[j, fill + i] = (w >> np.uint32(8 * j)) & np.uint32(0xFF)
+
+
+def deflate_chunk(stage: np.ndarray) -> bytes:
+    """The gzip (zlib) stream of one shuffled chunk: what the dataset's filter pipeline stores.
+
+    Parameters
+    ----------
+    stage : (itemsize, chunk length) uint8, C-contiguous
+        From :func:`shuffle_into` (the byte shuffle done, zeros past the last sample).
+
+    Notes
+    -----
+    Any zlib stream of the shuffled bytes decodes the same, so the stream is built with
+    :data:`TRACE_DEFLATE_STRATEGY`; the file reads back the same samples with any HDF5 reader.
+    zlib releases the GIL while it compresses, so this runs on worker threads alongside the
+    simulation.
+    """
+    z = zlib.compressobj(TRACE_DEFLATE_LEVEL, zlib.DEFLATED, 15, 8, TRACE_DEFLATE_STRATEGY)
+    return z.compress(stage) + z.flush()
+
+
 class H5TraceSink:
     """A :class:`~dea_ic_cli.sim.trace.TraceSink` appending runs to ``/runs/<mode>`` of an open file.
 
     ``begin`` creates ``time_s`` (float64) and one dataset per signal (``dtype``), chunked by
-    :data:`TRACE_CHUNK_SAMPLES`, resizable and gzip-compressed, with the declared units;
-    ``append`` extends them by one chunk of samples; ``end`` records the status.  Memory use is
-    one chunk, whatever the length of the run.
+    ``chunk_samples``, resizable, byte-shuffled and gzip-compressed, with the declared units.
+    ``append`` writes the samples straight into one shuffled staging chunk per dataset
+    (:func:`shuffle_into`, converting to ``dtype``); every full chunk is compressed on a worker
+    thread (:func:`deflate_chunk`) and written, in order, by HDF5's direct chunk write, which skips
+    the library's (single-threaded) filter pipeline; ``end`` writes the last, partial chunk
+    (padded with the fill value 0, as HDF5 pads an edge chunk) and records the status.  The file
+    holds the same samples as one written through the filter pipeline.
+
+    Memory use is bounded whatever the length of the run: one staging chunk per dataset plus at
+    most ``TRACE_PENDING_ROWS`` chunks per dataset being compressed, reused chunk by chunk.
+
+    Parameters
+    ----------
+    runs : h5py.Group
+        The group the runs go to.
+    dtype : float64 or float32
+        Storage type of the signals.
+    chunk_samples : int
+        Chunk length of the datasets.
+    check : callable, optional
+        Called after each batch of writes; raises when the disk refused one.
+    workers : int
+        Compression threads; 1 compresses on the calling thread.
     """
 
     def __init__(self, runs: h5py.Group, dtype: Any = np.float64, chunk_samples: int = TRACE_CHUNK_SAMPLES,
-                 check: Callable[[], None] | None = None):
+                 check: Callable[[], None] | None = None, workers: int = TRACE_DEFLATE_WORKERS):
         self._runs = runs
         self._dtype = np.dtype(dtype)
+        if self._dtype not in (np.dtype(np.float64), np.dtype(np.float32)):
+            raise ValueError(f"trace storage dtype {self._dtype} is not float64 or float32")
         self._chunk = int(chunk_samples)
         self._check = check or (lambda: None)
+        self._workers = max(int(workers), 1)
         self._group: h5py.Group | None = None
         self._names: tuple[str, ...] = ()
+        self._datasets: list[h5py.Dataset] = []
+        self._stage: list[np.ndarray] = []
+        self._free: list[list[np.ndarray]] = []  # staging rows whose chunks are written, for reuse
+        self._fill = 0
+        self._chunk_start = 0
+        self._pending: deque[tuple[int, list[Future[bytes]], list[np.ndarray]]] = deque()
+        self._pool: ThreadPoolExecutor | None = None
         self.n_samples = 0
 
-    def _create(self, group: h5py.Group, name: str, dtype: Any, meta: dict[str, Any]) -> None:
+    def _create(self, group: h5py.Group, name: str, dtype: Any, meta: dict[str, Any]) -> h5py.Dataset:
         ds = group.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(self._chunk,),
-                                  **mapper.COMPRESSION)
+                                  **TRACE_COMPRESSION)
         for k, v in mapper.declaration_attrs(meta).items():
             ds.attrs[k] = v
+        return ds
 
     def begin(self, mode: str, names: tuple[str, ...]) -> None:
         if mode in self._runs:
@@ -392,7 +498,7 @@ class H5TraceSink:
         g = self._runs.create_group(mode, track_order=True)
         g.attrs["dataclass"] = Trace.__name__
         g.attrs["mode"] = mode
-        self._create(g, "time_s", np.float64, declaration(Trace, "time_s"))
+        datasets = [self._create(g, "time_s", np.float64, declaration(Trace, "time_s"))]
         sig = g.create_group("signals", track_order=True)
         sig.attrs["description"] = declaration(Trace, "signals")["description"]
         unknown = [n for n in names if n not in SIGNALS]
@@ -400,34 +506,109 @@ class H5TraceSink:
             log.warning("signals without a SIGNALS entry are stored without units: %s", ", ".join(unknown))
         for n in names:
             unit, desc = SIGNALS.get(n, ("", ""))
-            self._create(sig, n, self._dtype, {"units": unit, "description": desc})
-        self._group, self._names, self.n_samples = g, tuple(names), 0
+            datasets.append(self._create(sig, n, self._dtype, {"units": unit, "description": desc}))
+        self._group, self._names, self._datasets, self.n_samples = g, tuple(names), datasets, 0
+        self._free = []
+        self._stage = self._new_stage()
+        self._fill = self._chunk_start = 0
+        self._pending.clear()
+        if self._workers > 1 and self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=self._workers, thread_name_prefix="traces-deflate")
+
+    def _new_stage(self) -> list[np.ndarray]:
+        if self._free:
+            return self._free.pop()
+        return [np.empty((ds.dtype.itemsize, self._chunk), dtype=np.uint8) for ds in self._datasets]
 
     def append(self, time_s: np.ndarray, columns: dict[str, np.ndarray]) -> None:
         g = self._group
         if g is None:
             raise RuntimeError("append before begin")
         t = np.asarray(time_s, dtype=np.float64).reshape(-1)
-        n0, n1 = self.n_samples, self.n_samples + t.size
         if set(columns) != set(self._names):
             raise ValueError(f"chunk has columns {sorted(columns)}, the run began with {sorted(self._names)}")
         for name in self._names:
             if np.size(columns[name]) != t.size:
                 raise ValueError(f"chunk column {name!r} has {np.size(columns[name])} samples, time_s has {t.size}")
+        m = t.size
+        if m == 0:
+            return
+        data = [t] + [np.asarray(columns[n], dtype=np.float64).reshape(-1) for n in self._names]
         try:
-            for data, target in [(t, g["time_s"])] + [(columns[n], g["signals"][n]) for n in self._names]:
-                target.resize((n1,))
-                target[n0:n1] = np.asarray(data).reshape(-1)
+            n1 = self.n_samples + m
+            for ds in self._datasets:
+                ds.resize((n1,))
+            a = 0
+            while a < m:
+                take = min(self._chunk - self._fill, m - a)
+                for stage, x in zip(self._stage, data, strict=True):
+                    shuffle_into(x[a:a + take], stage, self._fill)
+                self._fill += take
+                a += take
+                if self._fill == self._chunk:
+                    self._submit()
+            self._write(block=False)
         except (OSError, RuntimeError):
             self._check()  # a write the disk refused: WriteError, not HDF5's consequence of it
             raise
         self._check()
         self.n_samples = n1
 
+    def _submit(self) -> None:
+        """Hand the staging chunks (full, or the padded last one) to the compressor; start new ones."""
+        stage = self._stage
+        if self._pool is None:
+            futures = []
+            for s in stage:
+                fut: Future[bytes] = Future()
+                fut.set_result(deflate_chunk(s))
+                futures.append(fut)
+        else:
+            futures = [self._pool.submit(deflate_chunk, s) for s in stage]
+        self._pending.append((self._chunk_start, futures, stage))
+        self._chunk_start += self._chunk
+        self._fill = 0
+        self._write(block=False)
+        self._stage = self._new_stage()
+
+    def _write(self, block: bool) -> None:
+        """Write the compressed chunks in order: those already done, all of them when ``block``,
+        and always enough to leave at most ``TRACE_PENDING_ROWS`` chunks per dataset pending."""
+        while self._pending and (block or len(self._pending) > TRACE_PENDING_ROWS
+                                 or all(f.done() for f in self._pending[0][1])):
+            offset, futures, stage = self._pending.popleft()
+            for ds, fut in zip(self._datasets, futures, strict=True):
+                ds.id.write_direct_chunk((offset,), fut.result())
+            self._free.append(stage)
+
+    def _close_pool(self) -> None:
+        for _, futures, _ in self._pending:
+            for fut in futures:
+                fut.cancel()
+        self._pending.clear()
+        self._free = []
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
     def end(self, status: str, message: str) -> None:
         g = self._group
         if g is None:
             raise RuntimeError("end before begin")
+        try:
+            if status != "failed":
+                try:
+                    if self._fill:
+                        for stage in self._stage:
+                            stage[:, self._fill:] = 0  # HDF5's fill value, what it pads an edge chunk with
+                        self._submit()
+                    self._write(block=True)
+                except (OSError, RuntimeError):
+                    self._check()
+                    raise
+                self._check()
+        finally:
+            self._close_pool()
         g.attrs["status"] = str(status)
         g.attrs["message"] = str(message)
         self._group = None

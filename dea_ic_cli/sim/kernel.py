@@ -32,8 +32,19 @@ from __future__ import annotations
 import math
 
 from numba import njit
+from numba.extending import intrinsic
 
-from .records import STATUS_COMPLETED, STATUS_DIVERGED, STATUS_LEFT_DOMAIN, KernelState
+from .records import (
+    STATUS_COMPLETED,
+    STATUS_DIVERGED,
+    STATUS_LEFT_DOMAIN,
+    ControllerParams,
+    ElectricalParams,
+    KernelParams,
+    KernelState,
+    SensingParams,
+    TableParams,
+)
 from .stages import (
     C_CE,
     C_RE,
@@ -66,7 +77,55 @@ if len({R_F_REF, R_F_MEAS, R_F_DEA, R_Y, R_Y_HAT, R_Y_STAR, R_E_I, R_E_I_TRUE, R
     raise ImportError("kernel.py records a different set of signals than trace.SIGNALS")
 
 
-@njit(cache=True)
+@intrinsic
+def _unmanaged(typingctx, arr):
+    """The array ``arr`` without its memory manager (meminfo NULL): the same data, shape and strides,
+    but numba does not count references to it, so passing it around costs nothing.  Valid only
+    while ``arr`` itself is alive."""
+
+    def codegen(context, builder, sig, args):
+        src = context.make_array(sig.args[0])(context, builder, value=args[0])
+        view = context.make_array(sig.return_type)(context, builder)
+        context.populate_array(view, data=src.data, shape=src.shape, strides=src.strides, itemsize=src.itemsize,
+                               meminfo=None)
+        return view._getvalue()
+
+    return arr(arr), codegen
+
+
+@njit(cache=True, inline="always")
+def _unmanaged_table(t):
+    return TableParams(t.y0_mm, t.dy_mm, _unmanaged(t.values))
+
+
+@njit(cache=True, inline="always")
+def unmanaged_params(p):
+    """``p`` with every array replaced by an :func:`_unmanaged` view, for the duration of one chunk.
+
+    Why: numba counts the references to an array held in a record each time an inlined stage binds
+    the record (an atomic increment and decrement, per array, per call); the pairs it cannot prove
+    redundant cost more than the stages' arithmetic (the controller step: 44 ns per call with
+    counted arrays, 8 ns without).  The values are the same, so the results are too.  The caller
+    of :func:`run_chunk` holds ``p`` (and so its arrays) for the whole call.
+    """
+    c, e, s = p.controller, p.electrical, p.sensing
+    controller = ControllerParams(_unmanaged(c.K), c.n_i, c.control_period_s, c.u_min_kV2, c.u_max_kV2,
+                                  c.anti_windup_per_s, c.y0_star_mm, c.inv_k_star_y0_mm, c.inv_k_star_dy_mm,
+                                  _unmanaged(c.inv_k_star_mm_per_N), _unmanaged(c.A_i_d), _unmanaged(c.B_fi_d),
+                                  _unmanaged(c.B_y0i_d), c.delay_samples)
+    electrical = ElectricalParams(e.v_max_kV, e.probe_amplitude_kV, e.probe_rad_per_s, e.amplifier_decay,
+                                  e.current_limit_uA, e.substeps, e.substep_s, e.acquisition_period_s,
+                                  _unmanaged(e.probe_cos), _unmanaged(e.probe_sin))
+    sensing = SensingParams(s.estimator, s.cal_Ce0_nF, s.cal_dCe_nF, _unmanaged(s.cal_y_mm), s.use_observer,
+                            s.observer_l1_per_s, s.observer_l2_per_s2, s.acc_mm_per_s2_per_N,
+                            _unmanaged_table(s.model), s.y_lowpass_decay, s.velocity_filter_rad_per_s,
+                            s.velocity_filter_decay)
+    return KernelParams(p.rig, p.true_feedback, p.n_steps, p.acquisition_period_s, p.control_divider,
+                        p.force_divider, p.y_stop_min_mm, p.y_stop_max_mm, controller, p.force_loop, electrical,
+                        sensing, p.mechanics, _unmanaged_table(p.plant))
+
+
+@njit(cache=True, nogil=True)
 def run_chunk(p, st, k_end, f_ref, noise_v, noise_i, noise_f, out):
     """Simulate acquisition samples ``st.k`` .. ``k_end - 1`` (see the module notes).
 
@@ -96,6 +155,7 @@ def run_chunk(p, st, k_end, f_ref, noise_v, noise_i, noise_f, out):
     done : bool
         The run's last sample (``n_steps``, or the sample after the stop) is recorded.
     """
+    p = unmanaged_params(p)
     rig = p.rig
     T = p.acquisition_period_s
     cp, fp, ep, sp, mp, tab = p.controller, p.force_loop, p.electrical, p.sensing, p.mechanics, p.plant
