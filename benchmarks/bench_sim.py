@@ -3,16 +3,18 @@ force-loop bandwidth.
 
 1. Real-time factor of a 20 s run of specs/fig8a.yaml in rig mode (self-sensed feedback, as
    `dea-ic simulate` runs it) and in ideal mode, at full rate (20 kHz, decimate 1), after a warm-up
-   call that triggers (or loads) the numba compilation; median of REPEATS, one process.  Three
-   figures per mode: the kernel alone (time inside the kernel calls), the run into a sink that
-   discards the samples (kernel + reference force + noise + full-rate metrics), and the run into
-   memory (a `Trace`, what `simulate` returns; adds copying 25 signals x 400001 samples into fresh
-   memory).
+   call that triggers (or loads) the numba compilation; median of REPEATS, one process.  Per mode:
+   the kernel alone (time inside the kernel calls), the run into a sink that discards the samples
+   (kernel + reference force + noise + full-rate metrics), the run into memory (a `Trace`; adds
+   copying 25 signals x 400001 samples into fresh memory), and the stored run as `dea-ic simulate`
+   writes it: into traces.h5 through the HDF5 sink, in float64 (the default) and in float32 --
+   the run with its writing (what `simulate` prints), and the whole file (header with the spec and
+   the design, the run, closing) as `dea-ic simulate --mode <mode>` writes it.
 2. Peak memory of a 600 s full-rate rig run (12 million samples, 2.4 GB of float64 signals), each in a
    fresh subprocess: resident set size after building the setup and a short warm-up run (VmRSS),
    and its peak during the long run (VmHWM, reset just before the run), with (a) a sink that counts and discards the samples
-   (the kernel side) and (b) the HDF5 sink of `dea-ic simulate`, writing traces.h5 in float32 to a
-   temporary folder (deleted afterwards).
+   (the kernel side) and (b) the HDF5 sink of `dea-ic simulate`, writing traces.h5 in float32 (and
+   (c) in float64) to a temporary folder (deleted afterwards).
 3. Cost of each stage in ns per call (each stage called 400000 times in a compiled loop with fixed
    inputs; the kernel calls the controller every 4th and the force loop every 10th sample).
 4. The closed force loop's gain |f_dea / f_ref| on the fig8c controller (k* = 0.2 N/mm) with the
@@ -38,7 +40,7 @@ import numpy as np
 from numba import njit
 
 from dea_ic_cli.design.synthesis import design_from_spec, model_from_spec
-from dea_ic_cli.sim import stages
+from dea_ic_cli.sim import kernel, stages
 from dea_ic_cli.sim.runner import _simulate, run, run_in_memory
 from dea_ic_cli.sim.setup import build_setup
 from dea_ic_cli.spec import ForceSpec, load_spec
@@ -79,6 +81,25 @@ class DiscardSink:
         pass
 
 
+def stored_run(setup, dtype: str) -> tuple[float, float]:
+    """Wall seconds of a run into traces.h5 (a temporary folder) as `dea-ic simulate` writes it: the
+    run through the HDF5 sink (``RunResult.total_wall_s``, writing included) and the whole file
+    (header, run, run attributes and metrics, closing)."""
+    from dea_ic_cli.identity import content_sha256, spec_identity
+    from dea_ic_cli.io.hdf5 import TracesWriter
+    from dea_ic_cli.sim.runner import trace_of
+
+    loaded = load_spec(ROOT / "specs" / "fig8a.yaml")
+    design = _experiment("fig8a")[1]
+    ident, sha = spec_identity(loaded), content_sha256(design)
+    with tempfile.TemporaryDirectory(dir=ROOT / "benchmarks") as tmp:
+        t0 = time.perf_counter()
+        with TracesWriter(Path(tmp) / "traces.h5", loaded, ident, design, sha, dtype) as w:
+            res = run(setup, w.sink)
+            w.finish_run(trace_of(setup, res), res.metrics)
+        return res.total_wall_s, time.perf_counter() - t0
+
+
 def _status_mb(key: str) -> float:
     """VmRSS (current) or VmHWM (peak since the last reset) of this process, MB."""
     for line in Path("/proc/self/status").read_text().splitlines():
@@ -98,12 +119,15 @@ def _reset_peak() -> bool:
 
 def memory_child(kind: str) -> None:
     """Run in a subprocess: peak RSS of a MEMORY_RUN_S full-rate rig run of fig8a into ``kind``
-    ('discard', or 'hdf5': traces.h5 in float32 through the TracesWriter of `dea-ic simulate`)."""
+    ('discard'; 'hdf5': traces.h5 in float32 through the TracesWriter of `dea-ic simulate`;
+    'hdf5-float64': the same in float64)."""
     from dea_ic_cli.identity import content_sha256, spec_identity
     from dea_ic_cli.io.hdf5 import TracesWriter
     from dea_ic_cli.sim.runner import trace_of
 
     run(_setup("fig8a", "rig", 0.05), DiscardSink())  # compile / load the kernel
+    if kind != "discard":
+        stored_run(_setup("fig8a", "rig", 0.05), "float32")  # and the sink's shuffle
     setup = _setup("fig8a", "rig", MEMORY_RUN_S)
     loaded = load_spec(ROOT / "specs" / "fig8a.yaml")
     design = _experiment("fig8a")[1]
@@ -117,7 +141,8 @@ def memory_child(kind: str) -> None:
             res = run(setup, sink)
             samples = sink.samples
         else:
-            with TracesWriter(path, loaded, spec_identity(loaded), design, content_sha256(design), "float32") as w:
+            dtype = "float64" if kind == "hdf5-float64" else "float32"
+            with TracesWriter(path, loaded, spec_identity(loaded), design, content_sha256(design), dtype) as w:
                 res = run(setup, w.sink)
                 w.finish_run(trace_of(setup, res), res.metrics)
                 samples = w.sink.n_samples
@@ -131,6 +156,7 @@ def memory_child(kind: str) -> None:
 
 @njit
 def _loop_sensing(p, s, n):
+    p = kernel.unmanaged_params(p)  # as the kernel reads them
     acc = 0.0
     for i in range(n):
         s = stages.sensing_tick(p.sensing, s, 1.2 + 0.05 * ((i % 20) - 10) / 10.0, 2.0 * ((i % 7) - 3), 1.4, 0.015)
@@ -140,6 +166,7 @@ def _loop_sensing(p, s, n):
 
 @njit
 def _loop_electrical(p, s, n):
+    p = kernel.unmanaged_params(p)  # as the kernel reads them
     acc = 0.0
     for i in range(n):
         s, u = stages.electrical_tick(p.electrical, s, 1.2, i * 5e-5, 0.14, 25.0)
@@ -149,6 +176,7 @@ def _loop_electrical(p, s, n):
 
 @njit
 def _loop_mechanics(p, s, n):
+    p = kernel.unmanaged_params(p)  # as the kernel reads them
     acc = 0.0
     for _ in range(n):
         s = stages.mechanics_rk4(p.mechanics, p.plant, s, 1.4, 0.015, 0.015, True)
@@ -158,6 +186,7 @@ def _loop_mechanics(p, s, n):
 
 @njit
 def _loop_controller(p, s, n):
+    p = kernel.unmanaged_params(p)  # as the kernel reads them
     acc = 0.0
     for i in range(n):
         out, s = stages.controller_step(p.controller, s, 2.2 + 1e-7 * i, 0.0, 0.015)
@@ -167,6 +196,7 @@ def _loop_controller(p, s, n):
 
 @njit
 def _loop_force(p, s, n):
+    p = kernel.unmanaged_params(p)  # as the kernel reads them
     acc = 0.0
     for i in range(n):
         s = stages.force_loop_step(p.force_loop, s, 0.015, 0.015 + 1e-4 * ((i % 5) - 2), False)
@@ -185,7 +215,8 @@ def stage_costs() -> str:
         loop(p, s0, 10)
         best = min(_timed(loop, p, s0) for _ in range(REPEATS))
         parts.append(f"{name} {best * 1e9 / STAGE_CALLS:.0f}")
-    return f"stage cost, ns per call (min of {REPEATS} x {STAGE_CALLS} calls): " + ", ".join(parts)
+    return (f"stage cost, ns per call (min of {REPEATS} x {STAGE_CALLS} calls, parameters read as the kernel reads "
+            f"them): " + ", ".join(parts))
 
 
 def _timed(loop, p, s0) -> float:
@@ -202,7 +233,9 @@ def main() -> str:
     for mode in ("rig", "ideal"):
         setup = _setup("fig8a", mode, 20.0)
         run(_setup("fig8a", mode, 0.01), DiscardSink())
+        stored_run(_setup("fig8a", mode, 0.01), "float64")  # compile / load the sink's shuffle
         kern, disc, mem = [], [], []
+        h5 = {dtype: ([], []) for dtype in ("float64", "float32")}
         for _ in range(REPEATS):
             t0 = time.perf_counter()
             r = run(setup, DiscardSink())
@@ -212,16 +245,26 @@ def main() -> str:
             tr, r2 = run_in_memory(setup)
             mem.append(time.perf_counter() - t0)
             del tr
+            for dtype, (runs, files) in h5.items():
+                run_s, file_s = stored_run(setup, dtype)
+                runs.append(run_s)
+                files.append(file_s)
         simulated = r.t_end_s
         k, d, m = (float(np.median(x)) for x in (kern, disc, mem))
         lines.append(f"{mode:5s}: {simulated:.1f} s of fig8a at 20 kHz (median of {REPEATS}): kernel {k:.3f} s "
                      f"({simulated / k:.0f}x real time), run into a discarding sink {d:.3f} s ({simulated / d:.0f}x), "
                      f"run into memory {m:.3f} s ({simulated / m:.0f}x); status {r.status}")
-    for kind in ("discard", "hdf5"):
+        for dtype, (runs, files) in h5.items():
+            rs, fs = float(np.median(runs)), float(np.median(files))
+            lines.append(f"{mode:5s}: stored run into traces.h5, {dtype}: run with its writing {rs:.3f} s "
+                         f"({simulated / rs:.0f}x real time, what simulate prints), whole file {fs:.3f} s "
+                         f"({simulated / fs:.0f}x real time)")
+    for kind in ("discard", "hdf5", "hdf5-float64"):
         out = subprocess.run([sys.executable, __file__, "--memory-child", kind], capture_output=True, text=True,
                              check=True).stdout
         m = json.loads(out.strip().splitlines()[-1])
-        written = f", traces.h5 of {m['written_MB']:.0f} MB in float32" if kind == "hdf5" else ""
+        dtype = {"hdf5": "float32", "hdf5-float64": "float64"}.get(kind)
+        written = f", traces.h5 of {m['written_MB']:.0f} MB in {dtype}" if dtype else ""
         lines.append(f"memory, {MEMORY_RUN_S:.0f} s full-rate rig run of fig8a into a {kind} sink "
                      f"({m['samples']} samples{written}): "
                      f"peak RSS during the run {m['rss_peak_MB']:.0f} MB, {m['rss_before_MB']:.0f} MB before it "

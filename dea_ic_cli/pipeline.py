@@ -305,7 +305,7 @@ def simulate_step(exp: Experiment, out: Path, modes: list[str] | None = None, fo
             outcome.metrics[mode] = res.metrics
             outcome.warnings += [f"{mode}: {w}" for w in run_warnings(res.metrics.saturation_share,
                                                                       res.metrics.settling_times_s)]
-            outcome.statuses[mode] = (res.status, res.message, res.wall_s, res.t_end_s)
+            outcome.statuses[mode] = (res.status, res.message, res.total_wall_s, res.t_end_s)  # storage included
     step = "simulate" if truth == "nominal" else f"simulate.{truth}"
     record_step(exp.results_dir, step, simulation_key(inputs, df.design_sha256, run_modes), [traces_path])
     return outcome

@@ -221,7 +221,7 @@ def run_lines(res, verbose: bool = False) -> list[str]:
     lines = []
     for m, met in res.metrics.items():
         status, msg, wall, t_end = res.statuses[m]
-        lines.append(f"  {m:5s} {status}: {t_end:.2f} s simulated in {wall:.2f} s wall "
+        lines.append(f"  {m:5s} {status}: {t_end:.2f} s simulated in {wall:.2f} s wall, writing included "
                      f"({t_end / max(wall, 1e-9):.0f}x real time), truth: {truth_text(res.truth, res.truth_parameters)}")
         sensing = ("y measured (ideal mode)" if m == "ideal"
                    else f"sensing RMS {met.sensing_rms_mm * 1e3:.1f} um")

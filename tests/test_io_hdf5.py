@@ -274,3 +274,41 @@ def test_docs_list_every_stored_entry():
     assert mod.render(text) == text, "docs/hdf5.md is out of date: run `make docs`"
     for name in list(SIGNALS) + ["stale_chain", "storage_dtype", "design_sha256", "values_sha256", "checks[where_y_mm]"]:
         assert f"/{name}`" in text or f"/signals/{name}`" in text, name
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_sink_stores_what_the_hdf5_filter_pipeline_stores(tmp_path, dtype):
+    """The sink shuffles and deflates the chunks itself (on worker threads) and writes them directly:
+    the file holds the samples that h5py writing through the dataset's own filter pipeline holds,
+    bit for bit (float32: NumPy's rounding, overflow to inf, NaN and -0 kept), for uneven appends
+    across many chunks and a partial last chunk; the chunk bytes do not depend on the threads."""
+    rng = np.random.default_rng(7)
+    n, chunk = 5321, 1000
+    cols = {"y": np.cumsum(rng.standard_normal(n)) * 1e-3, "u": np.repeat(rng.uniform(0, 6, n // 4 + 1), 4)[:n],
+            "zero": np.zeros(n)}
+    cols["y"][[3, 17, 2500, 4999]] = [np.nan, -0.0, 1e300, -np.inf]  # 1e300 overflows float32 to inf
+    t = np.arange(n) * 5e-5
+    edges = [0, 1, 999, 1000, 3333, 3334, n]
+    chunk_bytes = []
+    for workers in (1, 3):
+        path = tmp_path / f"w{workers}.h5"
+        with h5py.File(path, "w") as h5:
+            sink = H5TraceSink(h5.create_group("runs"), dtype, chunk_samples=chunk, workers=workers)
+            sink.begin("rig", tuple(cols))
+            for a, b in itertools.pairwise(edges):
+                sink.append(t[a:b], {k: v[a:b] for k, v in cols.items()})
+            sink.end(RunStatus.COMPLETED, "")
+            ref = h5.create_group("ref")
+            for k, v in cols.items():
+                ref.create_dataset(k, data=v, dtype=dtype, chunks=(chunk,), **hdf5.TRACE_COMPRESSION)
+        with h5py.File(path, "r") as h5:
+            run = h5["runs/rig"]
+            np.testing.assert_array_equal(run["time_s"][()], t)
+            for k, v in cols.items():
+                got = run["signals"][k]
+                assert got.dtype == dtype and got.shape == (n,) and got.compression == "gzip" and got.shuffle
+                assert got[()].tobytes() == h5["ref"][k][()].tobytes()
+                with np.errstate(over="ignore"):
+                    assert got[()].tobytes() == v.astype(dtype).tobytes()
+            chunk_bytes.append([run["signals"]["y"].id.read_direct_chunk((c,))[1] for c in range(0, n, chunk)])
+    assert chunk_bytes[0] == chunk_bytes[1]

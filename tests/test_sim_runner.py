@@ -7,18 +7,22 @@ tests exercise the designs users get, not hand-copied numbers.
 from __future__ import annotations
 
 import dataclasses
+import math
 from functools import cache
 from pathlib import Path
 
 import numpy as np
 import pytest
+from numba import njit
 
 from dea_ic_cli.design.synthesis import design_from_spec, model_from_spec
 from dea_ic_cli.errors import SpecError
 from dea_ic_cli.model.plant import ReferencePlant
 from dea_ic_cli.model.profiles import Profile
 from dea_ic_cli.sim import kernel as kn
+from dea_ic_cli.sim import stages
 from dea_ic_cli.sim.metrics import MetricsAccumulator, MetricsSetup
+from dea_ic_cli.sim.records import MechanicsState
 from dea_ic_cli.sim.runner import _simulate, compute_metrics, run, run_in_memory, simulate
 from dea_ic_cli.sim.setup import build_setup
 from dea_ic_cli.sim.tables import interpolation_error, tabulate
@@ -501,3 +505,41 @@ def test_a_run_streamed_into_traces_h5_reads_back_as_the_in_memory_run(tmp_path)
         np.testing.assert_array_equal(stored.signals[name], mem.signals[name])
     assert back.metrics["rig"] == res.metrics == mem_res.metrics
     assert stored.status == "completed" and stored.decimate == 7 and stored.rates_hz == setup.rates_hz
+
+
+@njit
+def _stages_both_ways(p, st, n):
+    """Every stage on the records as built and on their unmanaged views, from the same inputs: the
+    largest difference of their outputs (0 when each view holds the same values in the same fields)."""
+    q = kn.unmanaged_params(p)
+    worst = 0.0
+    for i in range(n):
+        y = 1.0 + 2.0 * i / n
+        a, _ = stages.controller_step(p.controller, st.controller, y, 0.3, 0.012)
+        b, _ = stages.controller_step(q.controller, st.controller, y, 0.3, 0.012)
+        worst = max(worst, abs(a.u_raw_kV2 - b.u_raw_kV2), abs(a.y_star_mm - b.y_star_mm))
+        ea, ua = stages.electrical_tick(p.electrical, st.electrical, 1.2, i * 5e-5, 0.14, 25.0)
+        eb, ub = stages.electrical_tick(q.electrical, st.electrical, 1.2, i * 5e-5, 0.14, 25.0)
+        worst = max(worst, abs(ua - ub), abs(ea.q_uC - eb.q_uC))
+        sa = stages.sensing_tick(p.sensing, st.sensing, 1.2 + 0.01 * (i % 7), 0.5 * (i % 5), 1.4, 0.015)
+        sb = stages.sensing_tick(q.sensing, st.sensing, 1.2 + 0.01 * (i % 7), 0.5 * (i % 5), 1.4, 0.015)
+        worst = max(worst, abs(sa.y_hat_mm - sb.y_hat_mm), abs(sa.x2_hat_mm_per_s - sb.x2_hat_mm_per_s))
+        m = st.mechanics
+        m0 = MechanicsState(y, m.x2_mm_per_s, m.x3, m.s_mm, m.s_dot_mm_per_s)
+        ma = stages.mechanics_rk4(p.mechanics, p.plant, m0, 1.4, 0.015, 0.015, p.rig)
+        mb = stages.mechanics_rk4(q.mechanics, q.plant, m0, 1.4, 0.015, 0.015, q.rig)
+        worst = max(worst, abs(ma.y_mm - mb.y_mm), abs(ma.x2_mm_per_s - mb.x2_mm_per_s))
+    same_scalars = (q.n_steps == p.n_steps and q.control_divider == p.control_divider
+                    and q.force_divider == p.force_divider and q.y_stop_max_mm == p.y_stop_max_mm
+                    and q.controller.delay_samples == p.controller.delay_samples
+                    and q.electrical.substeps == p.electrical.substeps and q.sensing.model.dy_mm == p.sensing.model.dy_mm)
+    return worst if same_scalars else math.inf
+
+
+@pytest.mark.parametrize("name", ["fig8a", "fig10a"])
+def test_the_kernel_reads_the_same_parameters_through_unmanaged_views(name):
+    """run_chunk reads the records through kn.unmanaged_params (arrays without reference
+    counting, for speed): every stage gives the same outputs, to the bit, as on the records as built
+    (fig10a: the msd profile's arrays)."""
+    setup = _setup(name, "rig", 0.01)
+    assert _stages_both_ways(setup.params, setup.initial, 200) == 0.0

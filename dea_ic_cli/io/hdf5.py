@@ -91,7 +91,7 @@ constant signals are what compresses."""
 TRACE_DEFLATE_WORKERS = max(1, min(4, os.cpu_count() or 1))
 """Threads compressing trace chunks while the simulation computes the next ones."""
 
-TRACE_PENDING_ROWS = 2
+TRACE_PENDING_ROWS = 1
 """At most this many chunks per dataset wait for compression before ``append`` waits for the
 oldest: bounds the memory of a run, whatever its length."""
 
