@@ -12,6 +12,7 @@ import hashlib
 import importlib.util
 import itertools
 import os
+import zlib
 
 import h5py
 import numpy as np
@@ -312,3 +313,20 @@ def test_sink_stores_what_the_hdf5_filter_pipeline_stores(tmp_path, dtype):
                     assert got[()].tobytes() == v.astype(dtype).tobytes()
             chunk_bytes.append([run["signals"]["y"].id.read_direct_chunk((c,))[1] for c in range(0, n, chunk)])
     assert chunk_bytes[0] == chunk_bytes[1]
+
+
+def test_deflate_chunk_stores_noise_planes_and_compresses_the_rest():
+    """A chunk's zlib stream decodes to its shuffled bytes; byte planes of noise go in stored
+    (the stream is at most the raw size plus block headers), constant planes shrink to almost
+    nothing.  One chunk of the traces' length, whose every 4th byte estimates the entropy."""
+    n = hdf5.TRACE_CHUNK_SAMPLES
+    rng = np.random.default_rng(3)
+    stage = np.zeros((8, n), np.uint8)
+    stage[:5] = rng.integers(0, 256, (5, n), dtype=np.uint8)  # noise: the low mantissa bytes
+    stage[5] = np.repeat(rng.integers(0, 256, n // 4, dtype=np.uint8), 4)  # held values: runs of 4
+    z = hdf5.deflate_chunk(stage)
+    assert zlib.decompress(z) == stage.tobytes()
+    stats = hdf5._plane_stats(stage)
+    assert np.all(stats[:5, 0] > hdf5.PLANE_STORE_ENTROPY_BITS) and np.all(stats[5:, 1] > 0.5)
+    noise_bytes = 5 * n
+    assert noise_bytes < len(z) < noise_bytes + 0.6 * n  # noise stored (a few header bytes), the held plane shrunk

@@ -34,6 +34,7 @@ import errno
 import importlib.metadata
 import io
 import logging
+import math
 import os
 import zlib
 from collections import deque
@@ -76,17 +77,32 @@ compression), large enough for gzip to work well, small enough to append in boun
 
 TRACE_COMPRESSION: dict[str, Any] = dict(compression="gzip", compression_opts=4, shuffle=True)
 """Filter pipeline declared on the trace datasets (byte shuffle, then deflate): what a reader
-undoes.  :class:`H5TraceSink` applies it itself (:func:`shuffle_deflate`)."""
+undoes.  :class:`H5TraceSink` applies it itself (:func:`shuffle_into`, :func:`deflate_chunk`)."""
 
 TRACE_DEFLATE_LEVEL = 4
 """zlib level of the trace chunks (the level the pipeline declares)."""
 
 TRACE_DEFLATE_STRATEGY = zlib.Z_RLE
-"""zlib strategy of the trace chunks: run-length matches only.  On fig8a's shuffled traces it
-compresses 3x faster than the default strategy (about 200 against 60 MB/s per core) for a file
-8 % larger in float64 (40 against 37 MB for the 20 s rig run) and 28 % larger in float32 (18
-against 14 MB): the noisy low mantissa bytes have no long matches to find, the runs of held and
-constant signals are what compresses."""
+"""zlib strategy of the trace chunks: run-length matches only.  The runs of held and constant
+signals are what compresses in these traces; the noisy low mantissa bytes have no long matches to
+find.  Storing fig8a's 20 s rig run (one thread, noise planes stored, :data:`PLANE_STORE_ENTROPY_BITS`)
+costs 0.3 s of CPU against 1.06 s for HDF5's own filters at the default strategy in float64, for a
+file of 40.4 MB against 37.4 MB; float32: 0.17 s against 0.48 s, 17.9 MB against 14.0 MB."""
+
+ZLIB_HEADER = zlib.compressobj(TRACE_DEFLATE_LEVEL, zlib.DEFLATED, 15, 8, TRACE_DEFLATE_STRATEGY).flush()[:2]
+"""The two header bytes zlib writes for that level and strategy (RFC 1950)."""
+
+PLANE_STORE_ENTROPY_BITS = 7.9
+"""A byte plane of a chunk whose byte histogram carries more than this entropy (of at most 8
+bits per byte) ..."""
+
+PLANE_STORE_REPEAT_SHARE = 0.02
+"""... and whose bytes repeat their predecessor less often than this (noise: 1/256) is stored
+uncompressed: deflate would save at most about 1 % of it, at the full cost of compressing it."""
+
+PLANE_STATS_STRIDE = 4
+"""The plane test reads every 4th byte: 16 Ki bytes of a 64 Ki-sample chunk estimate the entropy
+to about 0.01 bit, far inside the margin of the threshold, at a quarter of the cost."""
 
 TRACE_DEFLATE_WORKERS = max(1, min(4, os.cpu_count() or 1))
 """Threads compressing trace chunks while the simulation computes the next ones."""
@@ -417,8 +433,36 @@ def shuffle_into(x: np.ndarray, stage: np.ndarray, fill: int) -> None:
                 stage[j, fill + i] = (w >> np.uint32(8 * j)) & np.uint32(0xFF)
 
 
+@njit(cache=True, nogil=True)
+def _plane_stats(stage: np.ndarray) -> np.ndarray:
+    """Per byte plane (row) of a shuffled chunk, on every PLANE_STATS_STRIDE-th byte: the entropy of
+    the byte histogram (bits per byte) and the share of bytes equal to their predecessor.
+    Returns (itemsize, 2)."""
+    s, n = stage.shape
+    out = np.empty((s, 2))
+    counts = np.zeros(256, np.int64)
+    for j in range(s):
+        counts[:] = 0
+        repeats = 0
+        m = 0
+        for i in range(1, n, PLANE_STATS_STRIDE):
+            v = stage[j, i]
+            counts[v] += 1
+            m += 1
+            if v == stage[j, i - 1]:
+                repeats += 1
+        h = 0.0
+        for c in counts:
+            if c > 0:
+                q = c / m
+                h -= q * math.log2(q)
+        out[j, 0] = h
+        out[j, 1] = repeats / max(m, 1)
+    return out
+
+
 def deflate_chunk(stage: np.ndarray) -> bytes:
-    """The gzip (zlib) stream of one shuffled chunk: what the dataset's filter pipeline stores.
+    """The zlib stream of one shuffled chunk: what the dataset's deflate filter stores.
 
     Parameters
     ----------
@@ -427,13 +471,24 @@ def deflate_chunk(stage: np.ndarray) -> bytes:
 
     Notes
     -----
-    Any zlib stream of the shuffled bytes decodes the same, so the stream is built with
-    :data:`TRACE_DEFLATE_STRATEGY`; the file reads back the same samples with any HDF5 reader.
-    zlib releases the GIL while it compresses, so this runs on worker threads alongside the
-    simulation.
+    Any zlib stream of the shuffled bytes decodes the same, so the stream is built for speed, one
+    byte plane (row) at a time: a plane that looks like noise (:data:`PLANE_STORE_ENTROPY_BITS`,
+    :data:`PLANE_STORE_REPEAT_SHARE`: the low mantissa bytes of a noisy signal) goes in as stored
+    blocks, the others are deflated with :data:`TRACE_DEFLATE_STRATEGY`; each plane's raw deflate
+    stream ends byte-aligned (a sync flush), the last one final, behind the zlib header and before
+    the Adler-32 of all the bytes (RFC 1950/1951).  zlib releases the GIL while it compresses, so
+    this runs on worker threads alongside the simulation.
     """
-    z = zlib.compressobj(TRACE_DEFLATE_LEVEL, zlib.DEFLATED, 15, 8, TRACE_DEFLATE_STRATEGY)
-    return z.compress(stage) + z.flush()
+    stats = _plane_stats(stage)
+    parts = [ZLIB_HEADER]
+    last = stage.shape[0] - 1
+    for j in range(stage.shape[0]):
+        noise = stats[j, 0] > PLANE_STORE_ENTROPY_BITS and stats[j, 1] < PLANE_STORE_REPEAT_SHARE
+        z = zlib.compressobj(0 if noise else TRACE_DEFLATE_LEVEL, zlib.DEFLATED, -15, 8, TRACE_DEFLATE_STRATEGY)
+        parts.append(z.compress(stage[j]))
+        parts.append(z.flush(zlib.Z_FINISH if j == last else zlib.Z_SYNC_FLUSH))
+    parts.append(zlib.adler32(stage).to_bytes(4, "big"))
+    return b"".join(parts)
 
 
 class H5TraceSink:
