@@ -11,7 +11,8 @@ in :mod:`.stages`, their parameters in :mod:`.records`, built by :func:`.setup.b
 
 A run (:func:`run`) calls the kernel on consecutive chunks of ``CHUNK_SAMPLES`` acquisition
 samples, carrying the kernel state between calls.  For each chunk it evaluates the reference
-force, draws the noise, lets the kernel record every signal at the full rate into a buffer, feeds
+force and draws the noise (on a second thread, one chunk ahead, while the kernel runs without the
+GIL), lets the kernel record every signal at the full rate into a buffer, feeds
 the full-rate samples to the metrics (:class:`.metrics.MetricsAccumulator`) and hands the
 decimated samples to a :class:`~.trace.TraceSink`.  Memory is bounded by the chunk size (plus
 whatever the sink keeps); the results do not depend on the chunk size.
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import logging
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -179,35 +181,46 @@ def run(setup: RunSetup, sink: TraceSink, chunk_samples: int = CHUNK_SAMPLES) ->
     t_start = time.perf_counter()
     buf = np.empty((kn.N_REC, min(chunk_samples, n_total)))  # the kernel's record, reused chunk by chunk
     block = _Block(sink, min(STORE_BLOCK_SAMPLES, n_total // dec + 2))
+
+    def inputs(k0: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Sample indices, times, reference force and noise of the chunk starting at k0."""
+        k1 = max(min(k0 + chunk_samples, n_total), k0 + 1)
+        k = np.arange(k0, k1)
+        t = k * T
+        f = np.ascontiguousarray(setup.force(t), dtype=float)
+        if noise is not None:
+            nv, ni, nf = noise.draw(k1 - k0, _force_samples(k0, k1, p.force_divider))
+        else:
+            nv = ni = nf = no_noise
+        return k, t, f, nv, ni, nf
+
     sink.begin(setup.mode, NAMES)
-    try:
-        done = False
-        while not done:
-            k0 = st.k
-            k1 = max(min(k0 + chunk_samples, n_total), k0 + 1)
-            k = np.arange(k0, k1)
-            t = k * T
-            f = np.ascontiguousarray(setup.force(t), dtype=float)
-            if noise is not None:
-                nv, ni, nf = noise.draw(k1 - k0, _force_samples(k0, k1, p.force_divider))
-            else:
-                nv = ni = nf = no_noise
-            t0 = time.perf_counter()
-            st, n, done = kn.run_chunk(p, st, k1, f, nv, ni, nf, buf)  # the whole buffer: one compiled layout
-            wall += time.perf_counter() - t0
-            out = buf[:, :n]
-            acc.update(t[:n], {name: out[j] for j, name in enumerate(NAMES) if name in METRIC_SIGNALS})
-            if dec == 1:
-                keep = None
-            else:
-                keep = np.nonzero(k[:n] % dec == 0)[0]
-                if done and st.status != STATUS_COMPLETED and (keep.size == 0 or keep[-1] != n - 1):
-                    keep = np.append(keep, n - 1)  # the sample at which the run stopped
-            stored += block.add(t[:n], out, keep)
-        block.flush()
-    except BaseException as exc:
-        sink.end("failed", f"{type(exc).__name__}: {exc}")
-        raise
+    # The next chunk's inputs are prepared on a second thread while the kernel (which releases the
+    # GIL) runs: chunks start where the previous one ended, so the noise is drawn in the same order.
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="run-inputs") as ahead:
+        try:
+            done = False
+            pending = ahead.submit(inputs, st.k)
+            while not done:
+                k, t, f, nv, ni, nf = pending.result()
+                if k[-1] + 1 < n_total:
+                    pending = ahead.submit(inputs, int(k[-1]) + 1)
+                t0 = time.perf_counter()
+                st, n, done = kn.run_chunk(p, st, int(k[-1]) + 1, f, nv, ni, nf, buf)  # one compiled layout
+                wall += time.perf_counter() - t0
+                out = buf[:, :n]
+                acc.update(t[:n], {name: out[j] for j, name in enumerate(NAMES) if name in METRIC_SIGNALS})
+                if dec == 1:
+                    keep = None
+                else:
+                    keep = np.nonzero(k[:n] % dec == 0)[0]
+                    if done and st.status != STATUS_COMPLETED and (keep.size == 0 or keep[-1] != n - 1):
+                        keep = np.append(keep, n - 1)  # the sample at which the run stopped
+                stored += block.add(t[:n], out, keep)
+            block.flush()
+        except BaseException as exc:
+            sink.end("failed", f"{type(exc).__name__}: {exc}")
+            raise
     status = STATUS_NAMES[st.status]
     t_end = st.k * T
     message = ""
