@@ -507,7 +507,7 @@ def test_a_run_streamed_into_traces_h5_reads_back_as_the_in_memory_run(tmp_path)
     assert stored.status == "completed" and stored.decimate == 7 and stored.rates_hz == setup.rates_hz
 
 
-@njit
+@njit(cache=True)  # compiling every stage twice takes ~10 s; cached for the next run
 def _stages_both_ways(p, st, n):
     """Every stage on the records as built and on their unmanaged views, from the same inputs: the
     largest difference of their outputs (0 when each view holds the same values in the same fields)."""
