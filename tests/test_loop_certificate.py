@@ -154,6 +154,97 @@ def test_gramian_and_expm_match_scipy(rng):
     assert np.max(np.abs(E - R) / np.abs(R).max(axis=(1, 2), keepdims=True)) < 1e-11
 
 
+CHUNK_REL_TOL = 1e-9
+"""The loops of a chunk are those of the whole grid point by point; only the batched matrix
+exponential's scaling (chosen per batch) may differ, which changes rounding (1e-15 relative),
+amplified to about 1e-11 in ln|z| / T near |z| = 1."""
+
+
+def _nearest_gap(a: np.ndarray, b: np.ndarray) -> float:
+    """Largest distance from an entry of a to the nearest entry of b, and back (set distance)."""
+    d = np.abs(a[:, None] - b[None, :])
+    return float(max(d.min(axis=1).max(), d.min(axis=0).max()))
+
+
+def test_block_eigenvalues_are_the_eigenvalues_of_the_whole_matrix(rng):
+    M, n = 20, 11
+    A = rng.normal(size=(M, n, n))
+    A[:, :4, 4:] = 0.0  # a block of 4 that the others do not feed
+    A[:, 4:8, 8:] = 0.0
+    A[:, 6, :] = 0.0  # a state the period overwrites with nothing: its own block, eigenvalue A[6, 6] = 0
+    A[:, 9, :] = 0.0
+    A[:, 9, 9] = rng.normal(size=M)  # a state that only keeps itself
+    perm = rng.permutation(n)
+    A = A[:, perm][:, :, perm]
+    blocks, ref = norms.block_eigvals(A), np.linalg.eigvals(A)
+    assert blocks.shape == (M, n)
+    for j in range(M):
+        assert _nearest_gap(blocks[j], ref[j]) < 1e-10 * max(1.0, np.abs(ref[j]).max())
+    dense = rng.normal(size=(M, n, n))  # irreducible: one block, the plain eigenvalues
+    np.testing.assert_array_equal(norms.block_eigvals(dense), np.linalg.eigvals(dense))
+
+
+def test_sigma_evaluates_the_finite_frequencies_and_keeps_nan_elsewhere(rng):
+    M, n = 6, 5
+    A = rng.normal(size=(M, n, n)) - 3.0 * np.eye(n)
+    B, C, D = rng.normal(size=(M, n, 2)), rng.normal(size=(M, 3, n)), rng.normal(size=(M, 3, 2))
+    w = np.abs(rng.normal(size=(M, 4))) * 10.0
+    w[rng.random(size=w.shape) < 0.4] = np.nan
+    s = norms._sigma(A, B, C, D, w)
+    for j, k in np.ndindex(*w.shape):
+        if np.isnan(w[j, k]):
+            assert np.isnan(s[j, k])
+        else:
+            G = C[j] @ np.linalg.solve(1j * w[j, k] * np.eye(n) - A[j], B[j]) + D[j]
+            assert s[j, k] == pytest.approx(np.linalg.svd(G, compute_uv=False)[0], rel=1e-12)
+
+
+def test_program_rows_that_copy_a_state_equal_the_dense_product(rng):
+    from dea_ic_cli.design.loop import _Program
+
+    M, n, m = 4, 6, 3
+    prog = _Program(M, n, m)
+    prog.F[:], prog.G[:] = rng.normal(size=(M, n, n)), rng.normal(size=(M, n, m))
+    F0, G0 = prog.F.copy(), prog.G.copy()
+    rows, a_all, b_all = {}, np.zeros((M, n, n)), np.zeros((M, n, m))
+    for r, j in ((1, 0), (2, 1), (5, 5)):  # a shift line and a state kept as it is
+        a, b = prog.rows()
+        a[:, j] = 1.0
+        rows[r] = (a, b)
+    a, b = prog.rows()  # and a general row that reads the rows being rewritten
+    a[:, [1, 2, 4]] = rng.normal(size=(M, 3))
+    b[:, 2] = rng.normal(size=M)
+    rows[0] = (a, b)
+    for r, (a, b) in rows.items():
+        a_all[:, r], b_all[:, r] = a, b
+    keep = [r for r in range(n) if r not in rows]
+    a_all[:, keep, keep] = 1.0
+    prog.update(rows)
+    np.testing.assert_allclose(prog.F, a_all @ F0, rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(prog.G, a_all @ G0 + b_all, rtol=1e-14, atol=1e-14)
+
+
+def test_the_loop_metrics_do_not_depend_on_how_the_grid_is_chunked(designed, monkeypatch):
+    from dea_ic_cli.design import verify as V
+
+    ls, d, _ = designed
+    spec = ls.spec
+    plant, profile, shaping = model_from_spec(ls)
+    y = d.y_grid_mm
+    yd = np.linspace(y[0], y[-1], 37)
+    setup = V.VerificationSetup.from_spec(spec, plant, profile, shaping, y, yd)
+    truth = dataclasses.replace(plant, C10_MPa=plant.C10_MPa * 1.05)  # a calibration error as well
+    for tr in (None, truth):
+        whole = V.loop_metrics(setup, d.K, yd, truth=tr)
+        monkeypatch.setattr(V, "CHUNK_POINTS", 8)
+        assert len(V.point_chunks(yd.size)) == 5
+        chunked = V.loop_metrics(setup, d.K, yd, truth=tr)
+        monkeypatch.undo()
+        for f in dataclasses.fields(whole):
+            np.testing.assert_allclose(getattr(chunked, f.name), getattr(whole, f.name), rtol=CHUNK_REL_TOL,
+                                       err_msg=f.name)
+
+
 # ---------------------------------------------------------------------------------------------
 # The checks against the emulation
 # ---------------------------------------------------------------------------------------------

@@ -293,14 +293,28 @@ class _Program:
 
     def update(self, new_rows: dict) -> None:
         """Simultaneous update: state[r] <- a . state + b . v for every r -> (a, b), evaluated on the
-        state before the update."""
-        idx = list(new_rows)
-        a = np.stack([new_rows[r][0] for r in idx], axis=1)  # (M, R, n)
-        b = np.stack([new_rows[r][1] for r in idx], axis=1)  # (M, R, m)
-        F_new = a @ self.F
-        G_new = a @ self.G + b
-        self.F[:, idx, :] = F_new
-        self.G[:, idx, :] = G_new
+        state before the update.
+
+        A row that only copies another state (a = e_j at every point, b = 0: the delay lines of the
+        latency and the computation delay) is a copy of row j, not a product."""
+        copies, idx = {}, []
+        for r, (a, b) in new_rows.items():
+            j = np.flatnonzero(a.any(axis=0))
+            if j.size == 1 and np.all(a[:, j[0]] == 1.0) and not b.any():
+                copies[r] = int(j[0])
+            else:
+                idx.append(r)
+        F_copy = {r: (self.F[:, j, :].copy(), self.G[:, j, :].copy()) for r, j in copies.items()}
+        if idx:
+            a = np.stack([new_rows[r][0] for r in idx], axis=1)  # (M, R, n)
+            b = np.stack([new_rows[r][1] for r in idx], axis=1)  # (M, R, m)
+            F_new = a @ self.F
+            G_new = a @ self.G + b
+            self.F[:, idx, :] = F_new
+            self.G[:, idx, :] = G_new
+        for r, (f, g) in F_copy.items():
+            self.F[:, r, :] = f
+            self.G[:, r, :] = g
 
     def output(self, c: np.ndarray, d: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """A linear function c . state (+ d . v) of the current state, in terms of (s_0, v)."""
@@ -694,8 +708,13 @@ def decay_rates(lm: LoopModel) -> tuple[np.ndarray, np.ndarray]:
         sampled at 5 kHz sits at |z| = 0.9996: this states it as -2 1/s.
     radius : (M,)
         max_i |z_i| over one lifted period.
+
+    The eigenvalues are found block by block (:func:`~.norms.block_eigvals`): the rig loop fed
+    the true displacement leaves its sensing chain as a block of its own.
     """
-    r = np.abs(np.linalg.eigvals(lm.A)).max(axis=1)
+    from .norms import block_eigvals
+
+    r = np.abs(block_eigvals(lm.A)).max(axis=1)
     with np.errstate(divide="ignore"):
         return np.log(r) / lm.period_s, r
 

@@ -12,6 +12,8 @@ uncertainty section.
 - :func:`bilinear_to_continuous`: a discrete-time system as the continuous one with the same
   H-infinity norm (the bilinear map takes the unit circle onto the imaginary axis).
 - :func:`discrete_gramian_batch`: the solution of X = A X A^T + Q by squaring (Smith doubling).
+- :func:`block_eigvals`: the eigenvalues of a batch that shares a reducible sparsity pattern, block
+  by block.
 """
 
 from __future__ import annotations
@@ -85,16 +87,20 @@ def hinf_norm(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, rel_to
 
 def _sigma(A, B, C, D, w):
     """Largest singular value of G(j w) = C (j w I - A)^-1 B + D for batches A (M, n, n),
-    B (M, n, m), C (M, p, n), D (M, p, m) at frequencies w (M, K); NaN w -> NaN."""
-    M, n, m = B.shape
-    K = w.shape[1]
-    ok = np.isfinite(w)
-    ww = np.where(ok, w, 0.0)
-    S = 1j * ww[:, :, None, None] * np.eye(n) - A[:, None, :, :]
-    X = np.linalg.solve(S, np.broadcast_to(B[:, None, :, :], (M, K, n, m)).astype(complex))
-    G = np.einsum("mpn,mknq->mkpq", C, X) + D[:, None, :, :]
-    s = np.linalg.svd(G, compute_uv=False)[..., 0] if min(G.shape[-2:]) > 1 else np.abs(G[..., 0, 0])
-    return np.where(ok, s, np.nan)
+    B (M, n, m), C (M, p, n), D (M, p, m) at frequencies w (M, K); NaN w -> NaN.
+
+    Only the finite entries of ``w`` are evaluated (the Hamiltonian iteration pads its frequency
+    lists with NaN, most of them), each by one complex solve of its own point's system."""
+    n = A.shape[1]
+    out = np.full(w.shape, np.nan)
+    pt, col = np.nonzero(np.isfinite(w))
+    if pt.size == 0:
+        return out
+    S = 1j * w[pt, col][:, None, None] * np.eye(n) - A[pt]
+    X = np.linalg.solve(S, B[pt].astype(complex))
+    G = C[pt] @ X + D[pt]
+    out[pt, col] = np.linalg.svd(G, compute_uv=False)[:, 0] if min(G.shape[-2:]) > 1 else np.abs(G[:, 0, 0])
+    return out
 
 
 def _sigma_D(D):
@@ -162,21 +168,25 @@ def hinf_lower_batch(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray,
         lo = np.maximum(a.min(axis=1), 1e-6) / 10.0
         hi = a.max(axis=1) * 10.0
         w = np.concatenate([w, np.exp(np.linspace(np.log(lo), np.log(hi), SWEEP_POINTS, axis=1))], axis=1)
+    w = np.sort(w, axis=1)
+    w[:, 1:][w[:, 1:] == w[:, :-1]] = np.nan  # a frequency listed twice (conjugate poles, real poles at 0) once
     g = _sigma(A[st], B[st], C[st], D[st], w)
     out[st] = np.maximum(_sigma_D(D[st]), np.nanmax(g, axis=1))
     return out
 
 
 def hinf_norm_batch(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray,
-                    rel_tol: float = HINF_REL_TOL, max_iter: int = 60) -> np.ndarray:
+                    rel_tol: float = HINF_REL_TOL, max_iter: int = 60, poles: np.ndarray | None = None) -> np.ndarray:
     """:func:`hinf_norm` for a batch of systems (axis 0) at once (inf where A is not Hurwitz).
 
     Parameters
     ----------
     A : (M, n, n); B : (M, n, m) or (M, n); C : (M, p, n) or (M, n); D : (M, p, m) or (M,)
+    poles : (M, n) complex, optional
+        Eigenvalues of A if already computed (:func:`hinf_lower_batch`).
     """
     A, B, C, D = _as_mimo(A, B, C, D)
-    out = hinf_lower_batch(A, B, C, D)
+    out = hinf_lower_batch(A, B, C, D, poles=poles)
     act = np.flatnonzero(np.isfinite(out))
     g_lb = out[act].copy()
     for _ in range(max_iter):
@@ -261,3 +271,43 @@ def discrete_gramian_batch(A: np.ndarray, Q: np.ndarray, stable: np.ndarray | No
         act = act[~small]
     X[~stable] = np.nan
     return X
+
+
+def block_eigvals(A: np.ndarray) -> np.ndarray:
+    """Eigenvalues of a batch of matrices (M, n, n) that share one sparsity pattern, found block by block.
+
+    Returns
+    -------
+    (M, n) complex
+        The eigenvalues of each matrix, in an order of their own (grouped by block): the same set
+        as ``np.linalg.eigvals(A)``.
+
+    Notes
+    -----
+    Let S be the union over the batch of the nonzero pattern.  The strongly connected components
+    of the directed graph with an edge j -> i where S[i, j] is set, taken in a topological order,
+    permute every matrix of the batch into a block-triangular form, and the eigenvalues of a
+    block-triangular matrix are those of its diagonal blocks.  A component of one state contributes
+    its diagonal entry.  A lifted loop whose controller does not read part of the state (the
+    sensing chain of the rig loop fed the true displacement) or whose period overwrites some
+    states (held values, delay cells) splits so, and the blocks cost far less than the whole.
+    """
+    from scipy.sparse.csgraph import connected_components
+
+    A = np.asarray(A)
+    M, n, _ = A.shape
+    if M == 0 or n == 0:
+        return np.zeros((M, n), dtype=complex)
+    k, label = connected_components(np.any(A != 0, axis=0), directed=True, connection="strong")
+    if k == 1:
+        return np.linalg.eigvals(A).astype(complex)
+    out = np.empty((M, n), dtype=complex)
+    j = 0
+    for c in range(k):
+        idx = np.flatnonzero(label == c)
+        if idx.size == 1:
+            out[:, j] = A[:, idx[0], idx[0]]
+        else:
+            out[:, j:j + idx.size] = np.linalg.eigvals(A[:, idx][:, :, idx])
+        j += idx.size
+    return out

@@ -487,7 +487,7 @@ def continuous_loop(plant: Plant, profile: Profile, shaping: ShapingFilter, K: n
     aug = build_augmented(plant, profile, shaping, y_mm)
     A_cl, B_f, C_z, D_f = aug.closed_loop(np.asarray(K, dtype=float))
     poles = np.linalg.eigvals(A_cl)
-    return poles, poles.real.max(axis=1), hinf_norm_batch(A_cl, B_f, C_z, D_f)
+    return poles, poles.real.max(axis=1), hinf_norm_batch(A_cl, B_f, C_z, D_f, poles=poles)
 
 
 @dataclass(frozen=True)
@@ -501,6 +501,21 @@ class LoopResult:
     u_noise_rms: np.ndarray
     sensing_error_rms: np.ndarray
     sensing_noise_rms: np.ndarray
+
+
+CHUNK_POINTS = 500
+"""Frozen points evaluated together by the loop checks.  Every point's loop is independent of the
+others, so splitting the grid changes no value; a chunk of 500 keeps the lifted rig loop's arrays
+(500 x 24 x 51 doubles, about 5 MB) near the processor's cache, where a batch of 5000 points
+(50 MB) streams through memory on every row update and runs about twice slower (measured on the
+5000-point dense grid of specs/fig8a.yaml at 500 design points)."""
+
+
+def point_chunks(M: int, size: int | None = None) -> list[slice]:
+    """Consecutive slices of at most ``size`` (default :data:`CHUNK_POINTS`) of M points (one
+    empty slice when M = 0)."""
+    size = CHUNK_POINTS if size is None else int(size)
+    return [slice(i, min(i + size, M)) for i in range(0, M, size)] or [slice(0, 0)]
 
 
 def loop_metrics(setup: VerificationSetup, K: np.ndarray, y_mm: np.ndarray, truth: Plant | None = None,
@@ -524,20 +539,27 @@ def loop_metrics(setup: VerificationSetup, K: np.ndarray, y_mm: np.ndarray, trut
     else:
         span = (max(0.02, y_mm.min() - 2.0), y_mm.max() + 2.0)
         y_m, g_cal = believed_displacement(truth, s.plant, y_mm, span)
-    lm = build_loop(truth, s.plant, s.profile, s.shaping, K, y_mm, s.settings, loop=SAMPLED)
-    sd, _ = decay_rates(lm)
-    sh = hinf_force_to_z(lm, stable=sd < 0)
-    lr = build_loop(truth, s.plant, s.profile, s.shaping, K, y_mm, s.settings, loop=RIG, y_model_mm=y_m,
-                    calibration_gain=g_cal)
-    rd, rr = decay_rates(lr)
     noise_rms = sensing_noise.rms_at(y_m)
-    ln = loop_noise(lr, noise_rms, s.settings, stable=rr < 1.0, parts=diagnostics)
-    rt = None
-    if diagnostics:
-        lt = build_loop(truth, s.plant, s.profile, s.shaping, K, y_mm, s.settings, loop=RIG, y_model_mm=y_m,
-                        calibration_gain=g_cal, sensed=False)
-        rt, _ = decay_rates(lt)
-    return LoopResult(sd, sh, rd, rt, ln.u_rms_kV2, ln.sensing_error_rms_mm, noise_rms)
+    per_chunk = []
+    for c in point_chunks(y_mm.size):
+        g_c = None if g_cal is None else g_cal[c]
+        lm = build_loop(truth, s.plant, s.profile, s.shaping, K, y_mm[c], s.settings, loop=SAMPLED)
+        sd, _ = decay_rates(lm)
+        sh = hinf_force_to_z(lm, stable=sd < 0)
+        lr = build_loop(truth, s.plant, s.profile, s.shaping, K, y_mm[c], s.settings, loop=RIG, y_model_mm=y_m[c],
+                        calibration_gain=g_c)
+        rd, rr = decay_rates(lr)
+        ln = loop_noise(lr, noise_rms[c], s.settings, stable=rr < 1.0, parts=False)  # its split is not kept
+        rt = None
+        if diagnostics:
+            lt = build_loop(truth, s.plant, s.profile, s.shaping, K, y_mm[c], s.settings, loop=RIG,
+                            y_model_mm=y_m[c], calibration_gain=g_c, sensed=False)
+            rt, _ = decay_rates(lt)
+        per_chunk.append((sd, sh, rd, rt, ln.u_rms_kV2, ln.sensing_error_rms_mm))
+    def joined(i: int) -> np.ndarray:
+        return np.concatenate([p[i] for p in per_chunk])
+    return LoopResult(joined(0), joined(1), joined(2), joined(3) if diagnostics else None, joined(4), joined(5),
+                      noise_rms)
 
 
 def _worst(values: np.ndarray, y: np.ndarray) -> tuple[float, float]:
@@ -711,16 +733,20 @@ def _uncertain(setup: VerificationSetup, smp: PlantSample, K: np.ndarray, y: np.
         alpha = np.linalg.eigvals(A_cl).real.max(axis=1)
         cont_sys.append((A_cl, B_f, C_z, D_f, alpha < 0))
         y_m, g_cal = believed_displacement(truth, setup.plant, y, span)
-        lm = build_loop(truth, setup.plant, setup.profile, setup.shaping, K, y, setup.settings, loop=SAMPLED)
-        sd, sr = decay_rates(lm)
-        samp_sys.append(bilinear_systems(lm, sr < 1.0))
-        lr = build_loop(truth, setup.plant, setup.profile, setup.shaping, K, y, setup.settings, loop=RIG,
-                        y_model_mm=y_m, calibration_gain=g_cal)
-        rd, rr = decay_rates(lr)
-        ln = loop_noise(lr, noise.rms_at(y_m), setup.settings, stable=rr < 1.0, parts=False)
-        per[j, 0], per[j, 2], per[j, 4], per[j, 5] = alpha, sd, rd, ln.u_rms_kV2 / u_range
+        u_rms = np.empty(M)
+        bil = []
+        for c in point_chunks(M):  # the loops point by point, a chunk at a time (CHUNK_POINTS)
+            lm = build_loop(truth, setup.plant, setup.profile, setup.shaping, K, y[c], setup.settings, loop=SAMPLED)
+            per[j, 2, c], sr = decay_rates(lm)
+            bil.append(bilinear_systems(lm, sr < 1.0))
+            lr = build_loop(truth, setup.plant, setup.profile, setup.shaping, K, y[c], setup.settings, loop=RIG,
+                            y_model_mm=y_m[c], calibration_gain=g_cal[c])
+            per[j, 4, c], rr = decay_rates(lr)
+            u_rms[c] = loop_noise(lr, noise.rms_at(y_m[c]), setup.settings, stable=rr < 1.0, parts=False).u_rms_kV2
+        samp_sys.append(tuple(np.concatenate([b[i] for b in bil]) for i in range(5)))
+        per[j, 0], per[j, 5] = alpha, u_rms / u_range
         bias[j] = float(np.abs(y_m - y).max())
-        op_results.append(operating_metrics(setup, truth, y, ln.u_rms_kV2))
+        op_results.append(operating_metrics(setup, truth, y, u_rms))
     per[:, 1], _ = _worst_norm_over_samples(cont_sys, lam, M)
     per[:, 3], _ = _worst_norm_over_samples(samp_sys, lam, M)
     per = np.where(np.isnan(per), np.inf, per)
