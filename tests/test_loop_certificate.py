@@ -125,6 +125,30 @@ def test_batched_hinf_matches_the_scalar_iteration(rng):
         assert not norms.hinf_below_batch(A[sl], B[sl], C[sl], D[sl], ref[j] * (1 - 1e-4))[0]
 
 
+def test_batched_hinf_of_resonances_brackets_the_closed_form_peak():
+    """w0^2 / (s^2 + 2 zeta w0 s + w0^2) peaks at 1 / (2 zeta sqrt(1 - zeta^2)) (zeta < 1/sqrt 2):
+    the norm is an upper bound within 2 HINF_REL_TOL of it, and the golden-section search of the
+    crossing interval (its lower bounds) never exceeds it."""
+    zeta = np.array([0.002, 0.01, 0.05, 0.2, 0.5, 0.7])
+    w0 = np.array([3.0, 40.0, 1e3, 0.5, 7.0, 2e4])
+    M = zeta.size
+    A = np.zeros((M, 2, 2))
+    A[:, 0, 1] = 1.0
+    A[:, 1, 0], A[:, 1, 1] = -w0**2, -2.0 * zeta * w0
+    B = np.zeros((M, 2))
+    B[:, 1] = w0**2
+    C = np.zeros((M, 2))
+    C[:, 0] = 1.0
+    peak = 1.0 / (2.0 * zeta * np.sqrt(1.0 - zeta**2))
+    h = norms.hinf_norm_batch(A, B, C, np.zeros(M))
+    assert np.all(h >= peak * (1.0 - 1e-12))
+    assert np.all(h <= peak * (1.0 + 2.0 * norms.HINF_REL_TOL + 1e-12))
+    Am, Bm, Cm, Dm = norms._as_mimo(A, B, C, np.zeros(M))
+    lb = norms._golden_peak(Am, Bm, Cm, Dm, 0.5 * w0, 1.5 * w0)
+    assert np.all(lb <= peak * (1.0 + 1e-12))
+    np.testing.assert_allclose(lb, peak, rtol=0.05)  # a bracket of +-50 % around the resonance
+
+
 def test_discrete_hinf_through_the_bilinear_map_matches_a_unit_circle_sweep(rng):
     M, n, T = 10, 5, 1e-3
     Ad = rng.normal(size=(M, n, n))
@@ -166,6 +190,24 @@ def _nearest_gap(a: np.ndarray, b: np.ndarray) -> float:
     return float(max(d.min(axis=1).max(), d.min(axis=0).max()))
 
 
+def test_gramian_of_a_batch_with_slow_fast_and_unstable_systems(rng):
+    """Systems that stop summing at different squarings (spectral radii 0.2 to 0.999) keep their own
+    sums; unstable ones are NaN."""
+    M, n = 12, 5
+    A = rng.normal(size=(M, n, n))
+    radius = np.array([0.2, 0.5, 0.9, 0.99, 0.999, 1.2, 0.3, 0.95, 1.01, 0.6, 0.999, 0.1])
+    A *= (radius / np.abs(np.linalg.eigvals(A)).max(axis=1))[:, None, None]
+    B = rng.normal(size=(M, n, 3))
+    Q = B @ np.swapaxes(B, 1, 2)
+    X = norms.discrete_gramian_batch(A, Q)
+    for j in range(M):
+        if radius[j] >= 1.0:
+            assert np.isnan(X[j]).all()
+        else:
+            ref = solve_discrete_lyapunov(A[j], Q[j])
+            np.testing.assert_allclose(X[j], ref, rtol=1e-8, atol=1e-10 * np.abs(ref).max())
+
+
 def test_block_eigenvalues_are_the_eigenvalues_of_the_whole_matrix(rng):
     M, n = 20, 11
     A = rng.normal(size=(M, n, n))
@@ -199,29 +241,18 @@ def test_sigma_evaluates_the_finite_frequencies_and_keeps_nan_elsewhere(rng):
             assert s[j, k] == pytest.approx(np.linalg.svd(G, compute_uv=False)[0], rel=1e-12)
 
 
-def test_program_rows_that_copy_a_state_equal_the_dense_product(rng):
-    from dea_ic_cli.design.loop import _Program
-
-    M, n, m = 4, 6, 3
-    prog = _Program(M, n, m)
-    prog.F[:], prog.G[:] = rng.normal(size=(M, n, n)), rng.normal(size=(M, n, m))
-    F0, G0 = prog.F.copy(), prog.G.copy()
-    rows, a_all, b_all = {}, np.zeros((M, n, n)), np.zeros((M, n, m))
-    for r, j in ((1, 0), (2, 1), (5, 5)):  # a shift line and a state kept as it is
-        a, b = prog.rows()
-        a[:, j] = 1.0
-        rows[r] = (a, b)
-    a, b = prog.rows()  # and a general row that reads the rows being rewritten
-    a[:, [1, 2, 4]] = rng.normal(size=(M, 3))
-    b[:, 2] = rng.normal(size=M)
-    rows[0] = (a, b)
-    for r, (a, b) in rows.items():
-        a_all[:, r], b_all[:, r] = a, b
-    keep = [r for r in range(n) if r not in rows]
-    a_all[:, keep, keep] = 1.0
-    prog.update(rows)
-    np.testing.assert_allclose(prog.F, a_all @ F0, rtol=1e-14, atol=1e-14)
-    np.testing.assert_allclose(prog.G, a_all @ G0 + b_all, rtol=1e-14, atol=1e-14)
+def test_a_transition_only_loop_has_the_transition_of_the_full_one(designed):
+    ls, d, _ = designed
+    s = ls.spec
+    plant, profile, shaping = model_from_spec(ls)
+    st = LoopSettings.from_spec(s)
+    y = np.linspace(d.y_grid_mm[0], d.y_grid_mm[-1], 9)
+    for sensed in (True, False):
+        full = build_loop(plant, plant, profile, shaping, d.K, y, st, loop=RIG, sensed=sensed)
+        bare = build_loop(plant, plant, profile, shaping, d.K, y, st, loop=RIG, sensed=sensed, transition_only=True)
+        np.testing.assert_array_equal(bare.A, full.A)
+        assert bare.B.shape == (y.size, full.n, 0) and bare.C_u.shape == (y.size, 0, full.n)
+        np.testing.assert_array_equal(decay_rates(bare)[0], decay_rates(full)[0])
 
 
 def test_the_loop_metrics_do_not_depend_on_how_the_grid_is_chunked(designed, monkeypatch):

@@ -280,12 +280,15 @@ def _zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray
 
 
 class _Program:
-    """Affine state maps s -> F s + G v composed tick by tick; updates rewrite a few rows at once."""
+    """Affine state maps s -> F s + G v composed tick by tick; updates rewrite a few rows at once.
 
-    def __init__(self, M: int, n: int, m: int):
-        self.M, self.n, self.m = M, n, m
+    With ``inputs=False`` only F is composed (G stays zero): what the decay rate of a loop needs,
+    at about half the cost (G has more columns than F)."""
+
+    def __init__(self, M: int, n: int, m: int, inputs: bool = True):
+        self.M, self.n, self.m, self.inputs = M, n, m, inputs
         self.F = np.broadcast_to(np.eye(n), (M, n, n)).copy()
-        self.G = np.zeros((M, n, m))
+        self.G = np.zeros((M, n, m if inputs else 0))
 
     def rows(self) -> tuple[np.ndarray, np.ndarray]:
         """Fresh coefficient arrays (state (M, n), input (M, m)) for one new row."""
@@ -293,28 +296,14 @@ class _Program:
 
     def update(self, new_rows: dict) -> None:
         """Simultaneous update: state[r] <- a . state + b . v for every r -> (a, b), evaluated on the
-        state before the update.
-
-        A row that only copies another state (a = e_j at every point, b = 0: the delay lines of the
-        latency and the computation delay) is a copy of row j, not a product."""
-        copies, idx = {}, []
-        for r, (a, b) in new_rows.items():
-            j = np.flatnonzero(a.any(axis=0))
-            if j.size == 1 and np.all(a[:, j[0]] == 1.0) and not b.any():
-                copies[r] = int(j[0])
-            else:
-                idx.append(r)
-        F_copy = {r: (self.F[:, j, :].copy(), self.G[:, j, :].copy()) for r, j in copies.items()}
-        if idx:
-            a = np.stack([new_rows[r][0] for r in idx], axis=1)  # (M, R, n)
+        state before the update."""
+        idx = list(new_rows)
+        a = np.stack([new_rows[r][0] for r in idx], axis=1)  # (M, R, n)
+        F_new = a @ self.F
+        if self.inputs:
             b = np.stack([new_rows[r][1] for r in idx], axis=1)  # (M, R, m)
-            F_new = a @ self.F
-            G_new = a @ self.G + b
-            self.F[:, idx, :] = F_new
-            self.G[:, idx, :] = G_new
-        for r, (f, g) in F_copy.items():
-            self.F[:, r, :] = f
-            self.G[:, r, :] = g
+            self.G[:, idx, :] = a @ self.G + b
+        self.F[:, idx, :] = F_new
 
     def output(self, c: np.ndarray, d: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """A linear function c . state (+ d . v) of the current state, in terms of (s_0, v)."""
@@ -326,7 +315,7 @@ class _Program:
 def build_loop(truth: Plant, model: Plant, profile: Profile, shaping: ShapingFilter, K: np.ndarray,
                y_mm: np.ndarray, settings: LoopSettings, loop: str = SAMPLED, amplifier: bool = True,
                y_model_mm: np.ndarray | None = None, calibration_gain: np.ndarray | None = None,
-               sensed: bool = True) -> LoopModel:
+               sensed: bool = True, transition_only: bool = False) -> LoopModel:
     """The lifted loop of the module notes at the frozen points ``y_mm``.
 
     Parameters
@@ -352,6 +341,9 @@ def build_loop(truth: Plant, model: Plant, profile: Profile, shaping: ShapingFil
     sensed : bool
         Rig only: False feeds the controller the true y and dy/dt (the sensing chain still runs but
         is not read), which tells the sensing's share of a failure from the rest of the rig's.
+    transition_only : bool
+        Compose only the state transition A (what :func:`decay_rates` reads): B has no columns
+        and the outputs no rows (C_*, D_* of shape (M, 0, n) and (M, 0, 0)).
     """
     y = np.atleast_1d(np.asarray(y_mm, dtype=float))
     M = y.size
@@ -388,7 +380,7 @@ def build_loop(truth: Plant, model: Plant, profile: Profile, shaping: ShapingFil
     def e(i):
         return np.broadcast_to(eye[i], (M, n)).copy()
 
-    prog = _Program(M, n, m)
+    prog = _Program(M, n, m, inputs=not transition_only)
 
     # -- mechanics over one tick ----------------------------------------------------------------------
     A_t = truth.A(y)
@@ -581,9 +573,10 @@ def build_loop(truth: Plant, model: Plant, profile: Profile, shaping: ShapingFil
 
     C_z, D_z, C_u, D_u, C_e, D_e = ([] for _ in range(6))
     j_force = 0
+    outputs = not transition_only
     for k in range(L):
         cp = k // nc
-        if k % nc == 0:
+        if outputs and k % nc == 0:
             c, dd = prog.output(cz)
             if not rig:
                 dd[:, inputs["f"].start + cp] += aug.D_fa
@@ -595,20 +588,25 @@ def build_loop(truth: Plant, model: Plant, profile: Profile, shaping: ShapingFil
                 force_tick(cp, j_force)
                 j_force += 1
         if k % nc == 0:
-            c, dd = prog.output(c_yhat - e(x1)) if rig else (np.zeros((M, n)), np.zeros((M, m)))
-            C_e.append(c)
-            D_e.append(dd)
+            if outputs:
+                c, dd = prog.output(c_yhat - e(x1)) if rig else (np.zeros((M, n)), np.zeros((M, m)))
+                C_e.append(c)
+                D_e.append(dd)
             control_tick(cp)
-            c, dd = prog.output(e(i_u))
-            C_u.append(c)
-            D_u.append(dd)
+            if outputs:
+                c, dd = prog.output(e(i_u))
+                C_u.append(c)
+                D_u.append(dd)
         plant_tick(cp)
     names = []
     for name, size in blocks:
         names += [name if size == 1 else f"{name}{j + 1}" for j in range(size)]
-    st3 = lambda xs: np.stack(xs, axis=1)  # noqa: E731
-    return LoopModel(loop=loop, A=prog.F, B=prog.G, C_z=st3(C_z), D_z=st3(D_z), C_u=st3(C_u), D_u=st3(D_u),
-                     C_e=st3(C_e), D_e=st3(D_e), period_s=L * T, inputs=inputs, names=tuple(names))
+    def st3(xs, cols):
+        return np.stack(xs, axis=1) if xs else np.zeros((M, 0, cols))
+    n_in = prog.G.shape[2]
+    return LoopModel(loop=loop, A=prog.F, B=prog.G, C_z=st3(C_z, n), D_z=st3(D_z, n_in), C_u=st3(C_u, n),
+                     D_u=st3(D_u, n_in), C_e=st3(C_e, n), D_e=st3(D_e, n_in), period_s=L * T, inputs=inputs,
+                     names=tuple(names))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -802,11 +800,12 @@ def loop_noise(lm: LoopModel, y_raw_noise_rms_mm: np.ndarray, settings: LoopSett
     var_c[:, lm.inputs["w_cell"]] = settings.load_cell_noise_N**2
 
     def variances(vw):
-        Q = np.einsum("mnk,mk,mjk->mnj", lm.B, vw, lm.B)
+        Q = (lm.B * vw[:, None, :]) @ np.swapaxes(lm.B, 1, 2)  # B diag(vw) B^T
+
         X = discrete_gramian_batch(lm.A, Q, stable)
 
-        def out_var(C, D):
-            return (np.einsum("mpn,mnj,mpj->mp", C, X, C) + np.einsum("mpk,mk,mpk->mp", D, vw, D)).mean(axis=1)
+        def out_var(C, D):  # diag(C X C^T + D diag(vw) D^T), averaged over the control samples
+            return (np.sum((C @ X) * C, axis=2) + np.sum(D**2 * vw[:, None, :], axis=2)).mean(axis=1)
         return out_var(lm.C_u, lm.D_u), out_var(lm.C_e, lm.D_e)
     u_all, e_all = variances(var_s + var_c)
     us = uc = np.full(M, np.nan)

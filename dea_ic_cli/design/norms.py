@@ -175,6 +175,39 @@ def hinf_lower_batch(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray,
     return out
 
 
+GOLDEN_STEPS = 16
+"""Golden-section steps of :func:`_golden_peak`: they shrink the bracket to 0.618^16 = 5e-4 of its
+width.  Near a peak sigma falls quadratically, so a bracket whose ends lie a few per cent below
+the peak (where the Hamiltonian iteration's first crossings are) locates the peak to well within
+HINF_REL_TOL, and the next Hamiltonian test usually confirms the bound at once."""
+
+GOLDEN_RATIO_STEP = (np.sqrt(5.0) - 1.0) / 2.0
+"""0.618...: each golden-section step keeps this fraction of the bracket."""
+
+
+def _golden_peak(A, B, C, D, lo, hi, steps: int = GOLDEN_STEPS) -> np.ndarray:
+    """Largest sigma_max(G(j w)) found by a golden-section search of each bracket [lo, hi] (M,).
+
+    Every value returned is sigma_max at a frequency of the bracket, so it is a lower bound of
+    ||G||_inf whatever the shape of sigma there; for a single peak in the bracket it converges to
+    the peak."""
+    r = GOLDEN_RATIO_STEP
+    c, d = hi - r * (hi - lo), lo + r * (hi - lo)
+    fc, fd = (_sigma(A, B, C, D, x[:, None])[:, 0] for x in (c, d))
+    best = np.maximum(fc, fd)
+    for _ in range(steps):
+        left = fc > fd  # the peak lies in [lo, d]: drop (d, hi]
+        hi = np.where(left, d, hi)
+        lo = np.where(left, lo, c)
+        c, d, fc, fd = (np.where(left, hi - r * (hi - lo), d), np.where(left, c, lo + r * (hi - lo)),
+                        np.where(left, np.nan, fd), np.where(left, fc, np.nan))
+        x = np.where(left, c, d)
+        fx = _sigma(A, B, C, D, x[:, None])[:, 0]
+        fc, fd = np.where(left, fx, fc), np.where(left, fd, fx)
+        best = np.maximum(best, fx)
+    return best
+
+
 def hinf_norm_batch(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray,
                     rel_tol: float = HINF_REL_TOL, max_iter: int = 60, poles: np.ndarray | None = None) -> np.ndarray:
     """:func:`hinf_norm` for a batch of systems (axis 0) at once (inf where A is not Hurwitz).
@@ -197,8 +230,15 @@ def hinf_norm_batch(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray,
         n_w = np.sum(np.isfinite(w), axis=1)
         mids = 0.5 * (w[:, :-1] + w[:, 1:])
         if mids.shape[1]:
-            s = _sigma(A[act], B[act], C[act], D[act], mids)
-            g_new = np.max(np.where(np.isfinite(s), s, -np.inf), axis=1)
+            s = np.where(np.isfinite(s := _sigma(A[act], B[act], C[act], D[act], mids)), s, -np.inf)
+            g_new = np.max(s, axis=1)
+            k = np.argmax(s, axis=1)
+            rows = np.arange(act.size)
+            lo, hi = w[rows, k], w[rows, np.minimum(k + 1, w.shape[1] - 1)]
+            sel = np.flatnonzero((n_w >= 2) & np.isfinite(lo) & np.isfinite(hi) & (hi > lo))
+            if sel.size:
+                j = act[sel]
+                g_new[sel] = np.maximum(g_new[sel], _golden_peak(A[j], B[j], C[j], D[j], lo[sel], hi[sel]))
         else:
             g_new = np.full(act.size, -np.inf)
         done = (n_w < 2) | (g_new <= g_lb * (1.0 + rel_tol))
@@ -256,19 +296,22 @@ def discrete_gramian_batch(A: np.ndarray, Q: np.ndarray, stable: np.ndarray | No
     Returns NaN for systems that are not Schur stable.
     """
     X = np.array(Q, dtype=float, copy=True)
-    Ak = np.array(A, dtype=float, copy=True)
     if stable is None:
         stable = np.abs(np.linalg.eigvals(A)).max(axis=1) < 1.0
     act = np.flatnonzero(stable)
+    a, x = np.array(A, dtype=float)[act], X[act]  # the systems still summing, compacted
     for _ in range(GRAMIAN_MAX_SQUARINGS):
         if act.size == 0:
             break
-        a = Ak[act]
-        term = a @ X[act] @ np.swapaxes(a, 1, 2)
-        X[act] += term
-        Ak[act] = a @ a
-        small = np.abs(term).max(axis=(1, 2)) <= GRAMIAN_REL_TOL * np.abs(X[act]).max(axis=(1, 2))
-        act = act[~small]
+        term = a @ x @ np.swapaxes(a, 1, 2)
+        x += term
+        small = np.abs(term).max(axis=(1, 2)) <= GRAMIAN_REL_TOL * np.abs(x).max(axis=(1, 2))
+        if small.any():
+            X[act[small]] = x[small]
+            keep = ~small
+            act, a, x = act[keep], a[keep], x[keep]
+        a = a @ a
+    X[act] = x
     X[~stable] = np.nan
     return X
 

@@ -553,7 +553,7 @@ def loop_metrics(setup: VerificationSetup, K: np.ndarray, y_mm: np.ndarray, trut
         rt = None
         if diagnostics:
             lt = build_loop(truth, s.plant, s.profile, s.shaping, K, y_mm[c], s.settings, loop=RIG,
-                            y_model_mm=y_m[c], calibration_gain=g_c, sensed=False)
+                            y_model_mm=y_m[c], calibration_gain=g_c, sensed=False, transition_only=True)
             rt, _ = decay_rates(lt)
         per_chunk.append((sd, sh, rd, rt, ln.u_rms_kV2, ln.sensing_error_rms_mm))
     def joined(i: int) -> np.ndarray:
@@ -795,9 +795,10 @@ def _uncertain(setup: VerificationSetup, smp: PlantSample, K: np.ndarray, y: np.
     j_rig = int(np.argmax(worst_by_sample[:, UNCERTAIN_METRICS.index("rig_decay")]))
     truth = plant_at(setup.plant, smp.box, smp.values[j_rig])
     y_m, g_cal = believed_displacement(truth, setup.plant, y, span)
-    lt = build_loop(truth, setup.plant, setup.profile, setup.shaping, K, y, setup.settings, loop=RIG,
-                    y_model_mm=y_m, calibration_gain=g_cal, sensed=False)
-    rig_true = float(decay_rates(lt)[0].max())
+    rig_true = max(float(decay_rates(build_loop(truth, setup.plant, setup.profile, setup.shaping, K, y[c],
+                                                setup.settings, loop=RIG, y_model_mm=y_m[c],
+                                                calibration_gain=g_cal[c], sensed=False,
+                                                transition_only=True))[0].max()) for c in point_chunks(M))
     arrays = dict(uncertain_parameter_names=smp.box.names, uncertain_samples=smp.values,
                   uncertain_sample_kinds=smp.kinds, uncertain_metric_names=UNCERTAIN_METRICS,
                   uncertain_worst_by_sample=worst_by_sample,
