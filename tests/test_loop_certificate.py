@@ -241,6 +241,34 @@ def test_sigma_evaluates_the_finite_frequencies_and_keeps_nan_elsewhere(rng):
             assert s[j, k] == pytest.approx(np.linalg.svd(G, compute_uv=False)[0], rel=1e-12)
 
 
+def test_program_updates_equal_the_dense_products(rng):
+    """The sparse row combinations of the composed map against the plain batched products."""
+    from dea_ic_cli.design.loop import _Program
+
+    M, n, m = 5, 7, 4
+    prog = _Program(M, n, m)
+    prog.H[:] = rng.normal(size=prog.H.shape)
+    F0, G0 = prog.F.copy(), prog.G.copy()
+    rows, a_all, b_all = {}, np.zeros((M, n, n)), np.zeros((M, n, m))
+    for r, cols in ((1, [0]), (2, [1]), (4, [0, 2, 4, 6]), (0, [1, 2, 3])):  # a shift, a self-read, general
+        a, b = prog.rows()
+        a[:, cols] = rng.normal(size=(M, len(cols)))
+        a[0, cols[0]] = 0.0  # a coefficient zero at one point only
+        if r == 4:
+            b[:, 1] = rng.normal(size=M)
+        rows[r] = (a, b)
+        a_all[:, r], b_all[:, r] = a, b
+    keep = [r for r in range(n) if r not in rows]
+    a_all[:, keep, keep] = 1.0
+    c = rng.normal(size=(M, n))
+    C0, D0 = prog.output(c)
+    np.testing.assert_allclose(C0, np.einsum("mn,mnk->mk", c, F0), rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(D0, np.einsum("mn,mnk->mk", c, G0), rtol=1e-13, atol=1e-13)
+    prog.update(rows)
+    np.testing.assert_allclose(prog.F, a_all @ F0, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(prog.G, a_all @ G0 + b_all, rtol=1e-13, atol=1e-13)
+
+
 def test_a_transition_only_loop_has_the_transition_of_the_full_one(designed):
     ls, d, _ = designed
     s = ls.spec

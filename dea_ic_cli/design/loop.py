@@ -64,6 +64,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.linalg import expm
 
 from ..model.augmented import build_augmented
@@ -279,37 +280,86 @@ def _zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray
     return E[:, :n, :n], E[:, :n, n:]
 
 
+@njit(cache=True)
+def _rows_times(a: np.ndarray, H: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover (compiled)
+    """out[p, r, :] = sum_j a[p, r, j] H[p, j, :] for every point p, skipping the zero coefficients.
+
+    Parameters
+    ----------
+    a : (M, R, n)
+        Coefficients of R new rows in the n states (mostly zeros: a tick couples each state to a
+        handful of others).
+    H : (M, n, k)
+        The composed map [F | G] of :class:`_Program`.
+    out : (M, R, k)
+        Written in place.
+
+    Notes
+    -----
+    The same sum as the batched product ``a @ H``, over the nonzero terms only (a product of
+    (R x n) by (n x k) per point costs R n k; the rows of a lifted loop's ticks have 1 to 8 nonzero
+    coefficients of n = 24 to 26), in a different order, so equal to rounding."""
+    M, R, n = a.shape
+    k = H.shape[2]
+    for p in range(M):
+        for r in range(R):
+            for i in range(k):
+                out[p, r, i] = 0.0
+            for j in range(n):
+                coef = a[p, r, j]
+                if coef != 0.0:
+                    for i in range(k):
+                        out[p, r, i] += coef * H[p, j, i]
+
+
 class _Program:
     """Affine state maps s -> F s + G v composed tick by tick; updates rewrite a few rows at once.
 
-    With ``inputs=False`` only F is composed (G stays zero): what the decay rate of a loop needs,
-    at about half the cost (G has more columns than F)."""
+    F (M, n, n) and G (M, n, m) are kept side by side as H = [F | G] (M, n, n + m), so that a new
+    row is one sparse combination of rows of H (:func:`_rows_times`).  With ``inputs=False`` only
+    F is composed (G has no columns): what the decay rate of a loop needs, at about half the cost."""
 
     def __init__(self, M: int, n: int, m: int, inputs: bool = True):
         self.M, self.n, self.m, self.inputs = M, n, m, inputs
-        self.F = np.broadcast_to(np.eye(n), (M, n, n)).copy()
-        self.G = np.zeros((M, n, m if inputs else 0))
+        self.H = np.zeros((M, n, n + (m if inputs else 0)))
+        self.H[:, :, :n] = np.eye(n)
+
+    @property
+    def F(self) -> np.ndarray:
+        """State part (M, n, n) of the composed map (a view of H)."""
+        return self.H[:, :, :self.n]
+
+    @property
+    def G(self) -> np.ndarray:
+        """Input part (M, n, m) of the composed map (a view of H; no columns without inputs)."""
+        return self.H[:, :, self.n:]
 
     def rows(self) -> tuple[np.ndarray, np.ndarray]:
         """Fresh coefficient arrays (state (M, n), input (M, m)) for one new row."""
         return np.zeros((self.M, self.n)), np.zeros((self.M, self.m))
 
+    def _combine(self, a: np.ndarray) -> np.ndarray:
+        """(M, R, n + m') rows a . H for coefficients a (M, R, n)."""
+        out = np.empty((a.shape[0], a.shape[1], self.H.shape[2]))
+        _rows_times(np.ascontiguousarray(a, dtype=float), self.H, out)
+        return out
+
     def update(self, new_rows: dict) -> None:
         """Simultaneous update: state[r] <- a . state + b . v for every r -> (a, b), evaluated on the
         state before the update."""
         idx = list(new_rows)
-        a = np.stack([new_rows[r][0] for r in idx], axis=1)  # (M, R, n)
-        F_new = a @ self.F
+        h = self._combine(np.stack([new_rows[r][0] for r in idx], axis=1))  # (M, R, n + m)
         if self.inputs:
-            b = np.stack([new_rows[r][1] for r in idx], axis=1)  # (M, R, m)
-            self.G[:, idx, :] = a @ self.G + b
-        self.F[:, idx, :] = F_new
+            for i, r in enumerate(idx):
+                b = new_rows[r][1]
+                if b.any():  # most rows take no input
+                    h[:, i, self.n:] += b
+        self.H[:, idx, :] = h
 
     def output(self, c: np.ndarray, d: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """A linear function c . state (+ d . v) of the current state, in terms of (s_0, v)."""
-        C = np.einsum("mn,mnk->mk", c, self.F)
-        D = np.einsum("mn,mnk->mk", c, self.G) + (0.0 if d is None else d)
-        return C, D
+        h = self._combine(c[:, None, :])[:, 0, :]
+        return h[:, :self.n], h[:, self.n:] + (0.0 if d is None else d)
 
 
 def build_loop(truth: Plant, model: Plant, profile: Profile, shaping: ShapingFilter, K: np.ndarray,
@@ -604,7 +654,7 @@ def build_loop(truth: Plant, model: Plant, profile: Profile, shaping: ShapingFil
     def st3(xs, cols):
         return np.stack(xs, axis=1) if xs else np.zeros((M, 0, cols))
     n_in = prog.G.shape[2]
-    return LoopModel(loop=loop, A=prog.F, B=prog.G, C_z=st3(C_z, n), D_z=st3(D_z, n_in), C_u=st3(C_u, n),
+    return LoopModel(loop=loop, A=prog.F.copy(), B=prog.G.copy(), C_z=st3(C_z, n), D_z=st3(D_z, n_in), C_u=st3(C_u, n),
                      D_u=st3(D_u, n_in), C_e=st3(C_e, n), D_e=st3(D_e, n_in), period_s=L * T, inputs=inputs,
                      names=tuple(names))
 
