@@ -13,7 +13,8 @@ points:
   with default settings each (wall time from the matrices to the answer, and Clarabel's own
   time); dea-ic's ladder (validation in NumPy, further rungs) is shown beside it;
 * the growth exponent of each column: the least-squares slope of log(time) against
-  log(grid points) over 200-1000 points.
+  log(grid points) over 200-1000 points;
+* the aim at 500 points: total / solver (aim: at most 2), with the verification's share.
 
 Then the BMI refinement (``design.refine``) of both specs at their own 50 points.
 
@@ -45,6 +46,8 @@ CASES = {"static (fig8a)": ROOT / "specs/fig8a.yaml", "dynamic (fig10a)": ROOT /
 GRIDS = (10, 50, 200, 500, 1000)
 REPEAT_UP_TO = 200
 SLOPE_FROM = 200
+AIM_POINTS, AIM_RATIO = 500, 2.0
+"""The design-time aim: at 500 grid points, total design time within 2x the solvers' own time."""
 
 
 def naive_phase1(npl, lam: float, W: np.ndarray, margin: float) -> tuple[str, float, float, float]:
@@ -145,6 +148,12 @@ def main() -> int:
             lines.append(f"{r['n']:5d} {r['status']:>9s} {r['calls']:5.0f} {r['model']:7.3f} {r['build']:7.3f} "
                          f"{r['compile']:8.3f} {r['solver']:7.3f} {r['verify']:7.3f} {r['total']:7.3f} "
                          f"{r['total'] / r['solver']:13.2f} {(r['total'] - r['verify']) / r['solver']:22.2f}")
+        aim = next(r for r in rows if r["n"] == AIM_POINTS)
+        ratio = aim["total"] / aim["solver"]
+        lines.append(f"aim at {AIM_POINTS} points: total / solver = {ratio:.2f} (aim <= {AIM_RATIO:g}: "
+                     f"{'met' if ratio <= AIM_RATIO else 'NOT met'}); verify {aim['verify']:.2f} s of "
+                     f"{aim['total']:.2f} s total, solver {aim['solver']:.2f} s; naive loop / dea-ic one call "
+                     f"{aim['naive_wall'] / aim['ours_one']:.1f}")
         big = [r for r in rows if r["n"] >= SLOPE_FROM]
         ns = [r["n"] for r in big]
         lines.append("growth exponent (log-log slope, " + f"{SLOPE_FROM}-{GRIDS[-1]} points): "

@@ -60,6 +60,7 @@ derivative filter).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -278,6 +279,15 @@ def _zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray
     big[:, :n, n:] = B * h
     E = expm_batch(big)
     return E[:, :n, :n], E[:, :n, n:]
+
+
+@functools.lru_cache(maxsize=64)
+def _profile_zoh(Mi: tuple[float, ...], Tc_s: float) -> np.ndarray:
+    """expm(Mi Tc) of the 3 x 3 block [[A_i, B_fi], [0, 0]] (row-major ``Mi``): the same for every
+    frozen point and every chunk of a grid, so computed once (read-only result)."""
+    E = expm(np.asarray(Mi, dtype=float).reshape(3, 3) * Tc_s)
+    E.flags.writeable = False
+    return E
 
 
 @njit(cache=True)
@@ -581,7 +591,7 @@ def build_loop(truth: Plant, model: Plant, profile: Profile, shaping: ShapingFil
         Mi = np.zeros((3, 3))
         Mi[:2, :2] = pm0["A_i"][0]
         Mi[:2, 2] = pm0["B_fi"][0]
-        Ei = expm(Mi * Tc)  # (10), exact ZOH at Tc as the emulation
+        Ei = _profile_zoh(tuple(Mi.ravel()), Tc)  # (10), exact ZOH at Tc as the emulation
 
     def control_tick(cp: int) -> None:
         rows = {}
