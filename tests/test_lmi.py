@@ -8,13 +8,18 @@ import pytest
 from dea_ic_cli.design import lmi
 from dea_ic_cli.design.conditions import NormalisedPlant, bmi19, lmi24, lmi27, normalisation_for
 from dea_ic_cli.design.synthesis import _solve_balanced, grids, model_from_spec
-from dea_ic_cli.design.verify import hinf_norm, hinf_norm_batch
+from dea_ic_cli.design.verify import HINF_REL_TOL, hinf_norm, hinf_norm_batch
 from dea_ic_cli.model.augmented import build_augmented
 from dea_ic_cli.model.build import weight_matrix
 from dea_ic_cli.spec import load_spec, parse_spec
 
 ROUND = 1e-10
 """Construction and reference evaluate the same sums in a different order: agreement to rounding."""
+
+HINF_AGREE = 2.5 * HINF_REL_TOL
+"""Both iterations stop at (1 + 2 HINF_REL_TOL) times a lower bound of the norm (an upper bound
+that no Hamiltonian eigenvalue crosses); the batched one raises its lower bounds by a golden-section
+search of the crossing intervals, so the two stopping points differ by up to 2 HINF_REL_TOL."""
 
 SCS_TOL = 1e-4
 """SCS (first-order, eps 1e-7 on the scaled problem) against a closed-form optimum."""
@@ -225,4 +230,4 @@ def test_batched_hinf_norm_equals_the_scalar_one(rng):
     assert np.isinf(ref).any() and np.isfinite(ref).any()
     assert np.array_equal(np.isinf(got), np.isinf(ref))
     f = np.isfinite(ref)
-    assert np.allclose(got[f], ref[f], rtol=ROUND)
+    assert np.allclose(got[f], ref[f], rtol=HINF_AGREE, atol=0.0)
