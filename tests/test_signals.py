@@ -25,6 +25,12 @@ SLOW = ("design: {grid_points: 400, y_min_mm: 2.2, y_max_mm: 3.2}\n"  # the k* =
         "simulation: {duration_s: 1.0, warmup_s: 0.3, modes: [ideal]}\n"
         "force: {kind: sine, frequency_hz: 1.0, mean_N: 0.04, amplitude_N: 0.02}\n")
 
+SLOWER_DESIGN = SLOW.replace("grid_points: 400", "grid_points: 1000")
+"""SLOW with a 1000-point grid for the single-process design test: at 400 points the whole command
+(imports, design, file) ends in about 4.3 s on this machine, so a SIGTERM sent at 4 s could land
+after the design, in the write or the interpreter's exit; at 1000 points the command takes
+about 12 s, and the signal falls inside the design."""
+
 
 def _children(pid: int) -> list[int]:
     """Direct children of ``pid`` (from /proc/<p>/stat, field 4 = parent pid)."""
@@ -158,7 +164,7 @@ def test_a_worker_that_dies_fails_only_its_spec(tmp_path):
 
 def test_design_stops_on_sigterm_without_a_partial_file(tmp_path):
     """A single-process command: SIGTERM during the design -> exit 143, one line, no design.h5."""
-    (tmp_path / "slow.yaml").write_text(SLOW + "profile: {k_star_N_per_mm: 0.2}\n")
+    (tmp_path / "slow.yaml").write_text(SLOWER_DESIGN + "profile: {k_star_N_per_mm: 0.2}\n")
     proc = subprocess.Popen([sys.executable, "-m", "dea_ic_cli.cli", "design", "slow.yaml"], cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(4.0)  # past the imports, inside the design
