@@ -75,11 +75,11 @@ TRACE_CHUNK_SAMPLES = 1 << 16
 """Chunk length of the streamed trace datasets (64 Ki samples: 512 KiB of float64 before
 compression), large enough for gzip to work well, small enough to append in bounded memory."""
 
-TRACE_COMPRESSION: dict[str, Any] = dict(compression="gzip", compression_opts=4, shuffle=True)
-"""Filter pipeline declared on the trace datasets (byte shuffle, then deflate): what a reader
-undoes.  :class:`H5TraceSink` applies it itself (:func:`shuffle_into`, :func:`deflate_chunk`)."""
+TRACE_COMPRESSION: dict[str, Any] = mapper.COMPRESSION
+"""Filter pipeline declared on the trace datasets, the mapper's (byte shuffle, then deflate): what
+a reader undoes.  :class:`H5TraceSink` applies it itself (:func:`shuffle_into`, :func:`deflate_chunk`)."""
 
-TRACE_DEFLATE_LEVEL = 4
+TRACE_DEFLATE_LEVEL: int = TRACE_COMPRESSION["compression_opts"]
 """zlib level of the trace chunks (the level the pipeline declares)."""
 
 TRACE_DEFLATE_STRATEGY = zlib.Z_RLE
