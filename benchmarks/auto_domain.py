@@ -110,7 +110,7 @@ def robust_table(name: str = "fig10a") -> list[str]:
 def robust_rows(name: str, box: dict) -> list[str]:
     """Nominal against robust design over ``box``: K, gamma, the box's verification, and the rig
     run on the nominal plant and on the verification's worst-case plant."""
-    from dea_ic_cli.model.uncertainty import box_from_spec, plant_at
+    from dea_ic_cli.pipeline import worst_case_truth
 
     p = ROOT / "specs" / f"{name}.yaml"
     text = load_spec(p).text
@@ -130,8 +130,7 @@ def robust_rows(name: str, box: dict) -> list[str]:
         if gain is not None:
             s = loaded.spec
             plant, profile, shaping = model_from_spec(loaded)
-            v = d.verification
-            worst = plant_at(plant, box_from_spec(s), v.uncertain_samples[v.worst_sample])
+            worst, _, _ = worst_case_truth(d, s, plant, loaded.name)  # what simulate --truth worst-case runs
             for truth in (plant, worst):
                 setup = build_setup(truth, profile, shaping, gain, s.v_max_kV, s.force, s.simulation, s.sensing,
                                     s.rig, "rig", d.y_domain_mm, model=plant)
