@@ -150,7 +150,8 @@ def _chain(row: Row, done: list[str], path: Path, out: Path, loaded, exp, force:
     if d.verification is not None:
         row.worst_lmi_margin = d.verification.worst_lmi_margin
     raise_for_design_status(d.status, d.advice)
-    sim_key = simulation_key(inputs, df.design_sha256, loaded.spec.simulation.modes)
+    sim_key = simulation_key(inputs, df.design_sha256, loaded.spec.simulation.modes,
+                             loaded.spec.simulation.storage_compression)
     metrics = None
     if _current(exp.results_dir, "simulate", sim_key, force):
         try:

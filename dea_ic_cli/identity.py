@@ -4,14 +4,15 @@ Identities
 ----------
 * A spec's identity (:class:`SpecIdentity`) is the SHA-256 of its values after defaults (a
   canonical JSON of the :class:`~dea_ic_cli.spec.Spec` dataclass, not the YAML text, so a comment
-  or a reordering does not change it), the SHA-256 of the force CSV file when the spec uses one,
+  or a reordering does not change it; without the keys that only choose how traces.h5 encodes
+  its samples, :data:`ENCODING_KEYS`), the SHA-256 of the force CSV file when the spec uses one,
   and the code version.  ``design_key`` combines the three: a design made from the same key is
   the same design.
 * A design's content hash (:func:`content_sha256` of the :class:`~dea_ic_cli.design.synthesis.Design`)
   covers every stored value except the wall-clock ones (fields declared ``volatile``), so
   re-designing identical inputs gives the same hash, whatever the file's creation time.
 * A simulation's key (:func:`simulation_key`) is the spec identity it ran with plus the content
-  hash of the design it ran against; the report's key (:func:`report_key`) is the simulation's.
+  hash of the design it ran against and the encoding of its traces.h5; the report's key (:func:`report_key`) is the simulation's.
 
 Staleness
 ---------
@@ -143,8 +144,25 @@ def resolved_spec(spec: Spec) -> dict[str, Any]:
 
 
 def resolved_spec_json(spec: Spec) -> str:
-    """Canonical JSON of :func:`resolved_spec` (sorted keys, no spaces): what is hashed and stored."""
+    """Canonical JSON of :func:`resolved_spec` (sorted keys, no spaces): what is stored."""
     return json.dumps(resolved_spec(spec), sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+ENCODING_KEYS: tuple[tuple[str, str], ...] = (("simulation", "storage_compression"),)
+"""Spec keys (section, key) that choose how traces.h5 encodes its samples, not which samples it
+holds: gzip and none store the same values bit for bit.  They are left out of the spec's identity
+(a design, a study sample or a stored run made with one is current for the other) and enter the
+:func:`simulation_key` instead, so that ``batch`` rewrites traces.h5 when one changes.
+``simulation.storage_dtype`` is not one of them: float32 rounds the stored values."""
+
+
+def identity_spec_json(spec: Spec) -> str:
+    """Canonical JSON of the spec values that make its identity: :func:`resolved_spec_json`
+    without the :data:`ENCODING_KEYS` (what ``values_sha256`` hashes)."""
+    values = resolved_spec(spec)
+    for section, key in ENCODING_KEYS:
+        values[section].pop(key)
+    return json.dumps(values, sort_keys=True, separators=(",", ":"), allow_nan=False)
 
 
 def force_csv_path(loaded: LoadedSpec) -> Path | None:
@@ -164,7 +182,7 @@ class SpecIdentity:
 
     values_sha256: str = field(metadata=declared(
         "-", "SHA-256 of the spec values after defaults (canonical JSON of the Spec dataclass; comments and "
-        "formatting of the YAML do not enter)"))
+        "formatting of the YAML do not enter, nor simulation.storage_compression, which only encodes traces.h5)"))
     force_csv_sha256: str = field(metadata=declared(
         "-", "SHA-256 of the bytes of the force CSV file ('' when the force is not read from a file)"))
     code_version: str = field(metadata=declared("-", "dea-ic version + hash of its source files"))
@@ -192,14 +210,15 @@ def spec_identity(loaded: LoadedSpec, code_version: str | None = None) -> SpecId
             csv_sha = file_sha256(csv)
         except ResultFileError as exc:
             raise SpecError(f"force.path: {loaded.spec.force.path!r}: {exc}") from None
-    return SpecIdentity(values_sha256=sha256_text(resolved_spec_json(loaded.spec)), force_csv_sha256=csv_sha,
+    return SpecIdentity(values_sha256=sha256_text(identity_spec_json(loaded.spec)), force_csv_sha256=csv_sha,
                         code_version=code_version if code_version is not None else current_code_version())
 
 
-def simulation_key(inputs: SpecIdentity, design_sha256: str, modes: Iterable[str]) -> str:
+def simulation_key(inputs: SpecIdentity, design_sha256: str, modes: Iterable[str], compression: str) -> str:
     """Identity of a simulation: the spec it runs (values, CSV, code), the content of the design
-    it runs against, and the modes run (``simulate --mode`` may run fewer than the spec lists)."""
-    return sha256_text(f"simulation|{inputs.design_key}|{design_sha256}|{','.join(modes)}")
+    it runs against, the modes run (``simulate --mode`` may run fewer than the spec lists) and the
+    encoding of traces.h5 (``simulation.storage_compression``, one of the :data:`ENCODING_KEYS`)."""
+    return sha256_text(f"simulation|{inputs.design_key}|{design_sha256}|{','.join(modes)}|{compression}")
 
 
 def report_key(design_sha256: str, simulation: str) -> str:

@@ -195,6 +195,8 @@ class SimulateOutcome:
     truth: str = "nominal"
     truth_parameters: dict[str, float] = field(default_factory=dict)
     traces_path: Path | None = None
+    storage: tuple[str, str] = ("float64", "gzip")
+    """(simulation.storage_dtype, simulation.storage_compression) of the traces.h5 written."""
 
 
 class _ReportingSink:
@@ -286,13 +288,14 @@ def simulate_step(exp: Experiment, out: Path, modes: list[str] | None = None, fo
                              f"calibration, the observer) stay nominal")
     outcome.truth, outcome.truth_parameters = truth, pars
     traces_path = outcome.traces_path = exp.traces_path_for(truth)
+    outcome.storage = (spec.simulation.storage_dtype, spec.simulation.storage_compression)
     base_dir = loaded.path.parent if loaded.path else None
     with naming_spec(loaded):
         outcome.warnings += force_input_warnings(loaded, base_dir)
         outcome.warnings += reference_region_warnings(loaded, truth_plant, profile, base_dir, design.y_domain_mm,
                                                       run_modes)
-    with TracesWriter(traces_path, loaded, inputs, design, df.design_sha256,
-                      spec.simulation.storage_dtype, stale_chain="; ".join(chain)) as writer:
+    with TracesWriter(traces_path, loaded, inputs, design, df.design_sha256, spec.simulation.storage_dtype,
+                      stale_chain="; ".join(chain), storage_compression=spec.simulation.storage_compression) as writer:
         for mode in run_modes:
             with naming_spec(loaded):
                 setup = build_setup(truth_plant, profile, shaping, design.K, spec.v_max_kV, spec.force,
@@ -307,7 +310,8 @@ def simulate_step(exp: Experiment, out: Path, modes: list[str] | None = None, fo
                                                                       res.metrics.settling_times_s)]
             outcome.statuses[mode] = (res.status, res.message, res.total_wall_s, res.t_end_s)  # storage included
     step = "simulate" if truth == "nominal" else f"simulate.{truth}"
-    record_step(exp.results_dir, step, simulation_key(inputs, df.design_sha256, run_modes), [traces_path])
+    record_step(exp.results_dir, step, simulation_key(inputs, df.design_sha256, run_modes,
+                                                      spec.simulation.storage_compression), [traces_path])
     return outcome
 
 
@@ -511,7 +515,7 @@ def report_step(exp: Experiment, force: bool = False, fmt: str = "png", size: st
         paths = list(simulation_figures(tf.design, tf.runs, tf.metrics, tf.name, exp.figures_dir_for(truth), style))
         if on_set is not None:
             on_set()
-        sim_key = simulation_key(tf.inputs, tf.design_sha256, list(tf.runs))
+        sim_key = simulation_key(tf.inputs, tf.design_sha256, list(tf.runs), tf.storage_compression)
         record_step(exp.results_dir, f"report.{truth}", report_key(df.design_sha256, sim_key), paths)
         return ReportOutcome(exp, [Path(p) for p in paths], notes)
     df, tf, notes = _stored_results(exp, force, need_traces=False)
@@ -524,7 +528,7 @@ def report_step(exp: Experiment, force: bool = False, fmt: str = "png", size: st
     paths += list(simulation_figures(tf.design, tf.runs, tf.metrics, tf.name, exp.figures_dir, style))
     if on_set is not None:
         on_set()
-    sim_key = simulation_key(tf.inputs, tf.design_sha256, list(tf.runs))
+    sim_key = simulation_key(tf.inputs, tf.design_sha256, list(tf.runs), tf.storage_compression)
     record_step(exp.results_dir, "report", report_key(df.design_sha256, sim_key), paths)
     return ReportOutcome(exp, [Path(p) for p in paths], notes)
 

@@ -388,6 +388,10 @@ class SimulationSpec:
     storage_dtype: str = _f("float64", choices=("float64", "float32"),
                             doc="precision of the stored signals (time_s stays float64; metrics are computed "
                                 "before storage); float32 makes traces.h5 about 3x smaller")
+    storage_compression: str = _f("gzip", choices=("gzip", "none"),
+                                  doc="encoding of the stored signals in traces.h5: gzip (byte shuffle + deflate, "
+                                      "smaller file) or none (plain chunks, faster to write); the samples are the "
+                                      "same, so the design does not go stale")
 
 
 @dataclass(frozen=True)

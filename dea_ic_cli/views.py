@@ -205,7 +205,8 @@ def run_data(res) -> dict[str, Any]:
         runs[m] = {"status": str(status), "message": msg, "simulated_s": float(t_end), "wall_s": float(wall),
                    "metrics": dataclasses.asdict(met), "settling": settling_stats(met.settling_times_s)}
     path = res.traces_path or res.exp.traces_path
-    return {"name": res.exp.name, "traces_file": show_path(path), "truth": res.truth,
+    return {"name": res.exp.name, "traces_file": show_path(path), "storage_dtype": res.storage[0],
+            "storage_compression": res.storage[1], "truth": res.truth,
             "truth_parameters": dict(res.truth_parameters), "runs": runs}
 
 
@@ -233,7 +234,7 @@ def run_lines(res, verbose: bool = False) -> list[str]:
             lines.append(f"        {st}")
             if verbose:
                 lines += settling_details(met.settling_times_s, "        ")
-    lines.append(f"  -> {show_path(res.traces_path or res.exp.traces_path)}")
+    lines.append(f"  -> {show_path(res.traces_path or res.exp.traces_path)} ({', '.join(res.storage)})")
     return lines
 
 

@@ -92,11 +92,22 @@ def test_only_spec_and_csv_changes_block_the_cli():
     assert notes and notes[-1].endswith("continuing because of --force")
 
 
-def test_simulation_key_depends_on_design_content_and_modes():
+def test_simulation_key_depends_on_design_content_modes_and_encoding():
     ident = SpecIdentity("v", "", "c")
-    k = simulation_key(ident, "d1", ["ideal", "rig"])
-    assert k == simulation_key(ident, "d1", ("ideal", "rig"))
-    assert k != simulation_key(ident, "d2", ["ideal", "rig"]) != simulation_key(ident, "d1", ["rig"])
+    k = simulation_key(ident, "d1", ["ideal", "rig"], "gzip")
+    assert k == simulation_key(ident, "d1", ("ideal", "rig"), "gzip")
+    assert k != simulation_key(ident, "d2", ["ideal", "rig"], "gzip") != simulation_key(ident, "d1", ["rig"], "gzip")
+    assert k != simulation_key(ident, "d1", ["ideal", "rig"], "none")
+
+
+def test_the_storage_encoding_is_not_part_of_the_spec_identity():
+    """gzip and none store the same samples: a design (or study sample) made with one is current
+    for the other; the stored resolved spec still says which was asked for.  storage_dtype, which
+    rounds the stored values, stays part of the identity."""
+    base = "name: a\nprofile: {k_star_N_per_mm: 0.013}\n"
+    raw = base + "simulation: {storage_compression: none}\n"
+    assert _values(raw) == _values(base) != _values(base + "simulation: {storage_dtype: float32}\n")
+    assert json.loads(resolved_spec_json(parse_spec(raw).spec))["simulation"]["storage_compression"] == "none"
 
 
 def test_manifest_records_bytes_and_keys(tmp_path):

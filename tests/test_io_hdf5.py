@@ -171,6 +171,39 @@ def test_float32_storage_halves_the_signals_within_float32_rounding(designed, tm
         write_traces(tmp_path / "t16.h5", ls, ident, d, content_sha256(d), traces, metrics, "float16")
 
 
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_uncompressed_traces_read_back_as_the_gzip_file(designed, tmp_path, dtype):
+    """storage_compression 'none': the same datasets and samples as gzip, stored as plain chunks
+    (readable by plain h5py without any filter), recorded in /storage_compression; a larger file."""
+    ls, d, ident = designed
+    traces, metrics = synthetic_runs(duration_s=8.0)
+    pz = write_traces(tmp_path / "gz.h5", ls, ident, d, content_sha256(d), traces, metrics, dtype)
+    pn = write_traces(tmp_path / "raw.h5", ls, ident, d, content_sha256(d), traces, metrics, dtype, "none")
+    gz, raw = read_traces(pz), read_traces(pn)
+    assert (gz.storage_compression, raw.storage_compression) == ("gzip", "none")
+    assert raw.storage_dtype == dtype and list(raw.runs) == list(gz.runs)
+    for mode in gz.runs:
+        assert_same(gz.runs[mode], raw.runs[mode])
+        assert_same(gz.metrics[mode], raw.metrics[mode])
+    with h5py.File(pn, "r") as h5:
+        assert h5.attrs["storage_compression"] == "none"
+        for name, ds in h5["runs/rig/signals"].items():
+            assert ds.compression is None and not ds.shuffle and ds.chunks == (hdf5.TRACE_CHUNK_SAMPLES,), name
+            assert ds.id.get_create_plist().get_nfilters() == 0
+    assert pn.stat().st_size > pz.stat().st_size
+    with pytest.raises(ValueError, match="'lz4' is not one of gzip, none"):
+        write_traces(tmp_path / "x.h5", ls, ident, d, content_sha256(d), traces, metrics, dtype, "lz4")
+
+
+def test_a_traces_file_without_storage_compression_reads_as_gzip(traces_path, tmp_path):
+    """Files written before the key existed were all gzip: the attribute's absence reads as that."""
+    old = tmp_path / "old.h5"
+    old.write_bytes(traces_path.read_bytes())
+    with h5py.File(old, "r+") as h5:
+        del h5.attrs["storage_compression"]
+    assert read_traces(old).storage_compression == "gzip"
+
+
 def test_failed_write_leaves_previous_file_and_no_temp(designed, design_path, monkeypatch):
     ls, d, ident = designed
     before = design_path.read_bytes()
@@ -277,12 +310,14 @@ def test_docs_list_every_stored_entry():
         assert f"/{name}`" in text or f"/signals/{name}`" in text, name
 
 
+@pytest.mark.parametrize("compression", ["gzip", "none"])
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
-def test_sink_stores_what_the_hdf5_filter_pipeline_stores(tmp_path, dtype):
-    """The sink shuffles and deflates the chunks itself (on worker threads) and writes them directly:
-    the file holds the samples that h5py writing through the dataset's own filter pipeline holds,
-    bit for bit (float32: NumPy's rounding, overflow to inf, NaN and -0 kept), for uneven appends
-    across many chunks and a partial last chunk; the chunk bytes do not depend on the threads."""
+def test_sink_stores_what_the_hdf5_filter_pipeline_stores(tmp_path, dtype, compression):
+    """The sink shuffles and deflates the chunks itself (on worker threads), or stages them plain
+    ('none'), and writes them directly: the file holds the samples that h5py writing through the
+    dataset's own filter pipeline holds, bit for bit (float32: NumPy's rounding, overflow to inf,
+    NaN and -0 kept), for uneven appends across many chunks and a partial last chunk; the chunk
+    bytes do not depend on the threads."""
     rng = np.random.default_rng(7)
     n, chunk = 5321, 1000
     cols = {"y": np.cumsum(rng.standard_normal(n)) * 1e-3, "u": np.repeat(rng.uniform(0, 6, n // 4 + 1), 4)[:n],
@@ -294,20 +329,22 @@ def test_sink_stores_what_the_hdf5_filter_pipeline_stores(tmp_path, dtype):
     for workers in (1, 3):
         path = tmp_path / f"w{workers}.h5"
         with h5py.File(path, "w") as h5:
-            sink = H5TraceSink(h5.create_group("runs"), dtype, chunk_samples=chunk, workers=workers)
+            sink = H5TraceSink(h5.create_group("runs"), dtype, chunk_samples=chunk, workers=workers,
+                               compression=compression)
             sink.begin("rig", tuple(cols))
             for a, b in itertools.pairwise(edges):
                 sink.append(t[a:b], {k: v[a:b] for k, v in cols.items()})
             sink.end(RunStatus.COMPLETED, "")
             ref = h5.create_group("ref")
             for k, v in cols.items():
-                ref.create_dataset(k, data=v, dtype=dtype, chunks=(chunk,), **hdf5.TRACE_COMPRESSION)
+                ref.create_dataset(k, data=v, dtype=dtype, chunks=(chunk,), **hdf5.TRACE_FILTERS[compression])
         with h5py.File(path, "r") as h5:
             run = h5["runs/rig"]
             np.testing.assert_array_equal(run["time_s"][()], t)
             for k, v in cols.items():
                 got = run["signals"][k]
-                assert got.dtype == dtype and got.shape == (n,) and got.compression == "gzip" and got.shuffle
+                assert got.dtype == dtype and got.shape == (n,) and got.chunks == (chunk,)
+                assert (got.compression, got.shuffle) == (("gzip", True) if compression == "gzip" else (None, False))
                 assert got[()].tobytes() == h5["ref"][k][()].tobytes()
                 with np.errstate(over="ignore"):
                     assert got[()].tobytes() == v.astype(dtype).tobytes()

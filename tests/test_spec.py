@@ -146,6 +146,8 @@ MALFORMED = [
     # -- choices and ranges ----------------------------------------------------------------------
     ("profile kind", "profile: {kind: linaer}", r"^profile\.kind: .linaer' is not one of linear, softening, stiffening, msd$"),
     ("plant kind", "plant: {kind: ideal}", r"^plant\.kind: 'ideal' is not one of reference, identified"),
+    ("storage compression", "simulation: {storage_compression: lzf}",
+     r"^simulation\.storage_compression: 'lzf' is not one of gzip, none$"),
     ("negative stiffness", "profile: {k_star_N_per_mm: -0.1}",
      r"^profile\.k_star_N_per_mm: -0\.1 is out of range; allowed: >= 0\.0001 and <= 100$"),
     ("tiny stiffness", "profile: {k_star_N_per_mm: 1e-300}", r"^profile\.k_star_N_per_mm: 1e-300 is out of range"),

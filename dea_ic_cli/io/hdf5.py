@@ -79,6 +79,12 @@ TRACE_COMPRESSION: dict[str, Any] = mapper.COMPRESSION
 """Filter pipeline declared on the trace datasets, the mapper's (byte shuffle, then deflate): what
 a reader undoes.  :class:`H5TraceSink` applies it itself (:func:`shuffle_into`, :func:`deflate_chunk`)."""
 
+TRACE_FILTERS: dict[str, dict[str, Any]] = {"gzip": TRACE_COMPRESSION, "none": {}}
+"""Filters of the trace datasets per ``simulation.storage_compression``: 'none' stores plain
+chunks (same chunk length, same datasets, no filter), which any HDF5 reader reads as they are.
+Measured on fig8a's 20 s rig run (benchmarks/bench_sim.py, docs/simulation.md): 'none' writes a
+file about twice (float64) or 1.6 times (float32) the size of gzip's, at a fraction of the CPU."""
+
 TRACE_DEFLATE_LEVEL: int = TRACE_COMPRESSION["compression_opts"]
 """zlib level of the trace chunks (the level the pipeline declares)."""
 
@@ -129,7 +135,8 @@ class SpecRecord:
     text: str = field(metadata=declared("-", "the exact spec YAML as read"))
     text_sha256: str = field(metadata=declared("-", "SHA-256 of the YAML text"))
     resolved: str = field(metadata=declared(
-        "-", "the spec values after defaults, canonical JSON (what SpecIdentity hashes)"))
+        "-", "the spec values after defaults, canonical JSON (SpecIdentity hashes them without the "
+        "storage-encoding key simulation.storage_compression)"))
     source_path: str = field(metadata=declared("-", "the spec file ('' when parsed from text)"))
 
 
@@ -186,6 +193,9 @@ class TracesFile:
         "-", "content hash of the design the runs used (= /design of its design.h5)"))
     storage_dtype: str = field(metadata=declared(
         "-", "precision of the stored signals: float64 or float32 (time_s is float64)"))
+    storage_compression: str = field(default="gzip", kw_only=True, metadata=declared(
+        "-", "encoding of the trace datasets: gzip (byte shuffle + deflate) or none (plain chunks); "
+        "the samples are the same (a file without it: gzip)"))
     stale_chain: str = field(metadata=declared(
         "-", "how the spec differed from the design's when simulate ran anyway ('' when it did not)"))
     design: Design = field(metadata=declared("-", "the design the runs used, as in design.h5"))
@@ -495,13 +505,17 @@ class H5TraceSink:
     """A :class:`~dea_ic_cli.sim.trace.TraceSink` appending runs to ``/runs/<mode>`` of an open file.
 
     ``begin`` creates ``time_s`` (float64) and one dataset per signal (``dtype``), chunked by
-    ``chunk_samples``, resizable, byte-shuffled and gzip-compressed, with the declared units.
+    ``chunk_samples``, resizable, byte-shuffled and gzip-compressed (``compression`` 'gzip') or
+    plain (``compression`` 'none'), with the declared units.
     ``append`` writes the samples straight into one shuffled staging chunk per dataset
     (:func:`shuffle_into`, converting to ``dtype``); every full chunk is compressed on a worker
     thread (:func:`deflate_chunk`) and written, in order, by HDF5's direct chunk write, which skips
     the library's (single-threaded) filter pipeline; ``end`` writes the last, partial chunk
     (padded with the fill value 0, as HDF5 pads an edge chunk) and records the status.  The file
-    holds the same samples as one written through the filter pipeline.
+    holds the same samples as one written through the filter pipeline.  Uncompressed
+    (``compression`` 'none'), each staging chunk holds the samples in ``dtype`` as HDF5 stores
+    them and is written by a direct chunk write when it is full, on the calling thread: no
+    shuffle, no worker.
 
     Memory use is bounded whatever the length of the run: one staging chunk per dataset plus at
     most ``TRACE_PENDING_ROWS`` chunks per dataset being compressed, reused chunk by chunk.
@@ -518,14 +532,20 @@ class H5TraceSink:
         Called after each batch of writes; raises when the disk refused one.
     workers : int
         Compression threads; 1 compresses on the calling thread.
+    compression : {'gzip', 'none'}
+        Encoding of the datasets (:data:`TRACE_FILTERS`).
     """
 
     def __init__(self, runs: h5py.Group, dtype: Any = np.float64, chunk_samples: int = TRACE_CHUNK_SAMPLES,
-                 check: Callable[[], None] | None = None, workers: int = TRACE_DEFLATE_WORKERS):
+                 check: Callable[[], None] | None = None, workers: int = TRACE_DEFLATE_WORKERS,
+                 compression: str = "gzip"):
         self._runs = runs
         self._dtype = np.dtype(dtype)
         if self._dtype not in (np.dtype(np.float64), np.dtype(np.float32)):
             raise ValueError(f"trace storage dtype {self._dtype} is not float64 or float32")
+        if compression not in TRACE_FILTERS:
+            raise ValueError(f"trace compression {compression!r} is not one of {', '.join(TRACE_FILTERS)}")
+        self._compression = compression
         self._chunk = int(chunk_samples)
         self._check = check or (lambda: None)
         self._workers = max(int(workers), 1)
@@ -542,7 +562,7 @@ class H5TraceSink:
 
     def _create(self, group: h5py.Group, name: str, dtype: Any, meta: dict[str, Any]) -> h5py.Dataset:
         ds = group.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(self._chunk,),
-                                  **TRACE_COMPRESSION)
+                                  **TRACE_FILTERS[self._compression])
         for k, v in mapper.declaration_attrs(meta).items():
             ds.attrs[k] = v
         return ds
@@ -567,12 +587,14 @@ class H5TraceSink:
         self._stage = self._new_stage()
         self._fill = self._chunk_start = 0
         self._pending.clear()
-        if self._workers > 1 and self._pool is None:
+        if self._workers > 1 and self._pool is None and self._compression == "gzip":
             self._pool = ThreadPoolExecutor(max_workers=self._workers, thread_name_prefix="traces-deflate")
 
     def _new_stage(self) -> list[np.ndarray]:
         if self._free:
             return self._free.pop()
+        if self._compression == "none":  # the chunk as stored
+            return [np.empty(self._chunk, dtype=ds.dtype) for ds in self._datasets]
         return [np.empty((ds.dtype.itemsize, self._chunk), dtype=np.uint8) for ds in self._datasets]
 
     def append(self, time_s: np.ndarray, columns: dict[str, np.ndarray]) -> None:
@@ -596,8 +618,13 @@ class H5TraceSink:
             a = 0
             while a < m:
                 take = min(self._chunk - self._fill, m - a)
-                for stage, x in zip(self._stage, data, strict=True):
-                    shuffle_into(x[a:a + take], stage, self._fill)
+                if self._compression == "none":  # float32: rounded to nearest, beyond its range inf, as HDF5 converts
+                    with np.errstate(over="ignore"):
+                        for stage, x in zip(self._stage, data, strict=True):
+                            stage[self._fill:self._fill + take] = x[a:a + take]
+                else:
+                    for stage, x in zip(self._stage, data, strict=True):
+                        shuffle_into(x[a:a + take], stage, self._fill)
                 self._fill += take
                 a += take
                 if self._fill == self._chunk:
@@ -612,6 +639,12 @@ class H5TraceSink:
     def _submit(self) -> None:
         """Hand the staging chunks (full, or the padded last one) to the compressor; start new ones."""
         stage = self._stage
+        if self._compression == "none":  # written now, the staging chunks are reused at once
+            for ds, s in zip(self._datasets, stage, strict=True):
+                ds.id.write_direct_chunk((self._chunk_start,), s)
+            self._chunk_start += self._chunk
+            self._fill = 0
+            return
         if self._pool is None:
             futures = []
             for s in stage:
@@ -655,7 +688,7 @@ class H5TraceSink:
                 try:
                     if self._fill:
                         for stage in self._stage:
-                            stage[:, self._fill:] = 0  # HDF5's fill value, what it pads an edge chunk with
+                            stage[..., self._fill:] = 0  # HDF5's fill value, what it pads an edge chunk with
                         self._submit()
                     self._write(block=True)
                 except (OSError, RuntimeError):
@@ -694,17 +727,22 @@ class TracesWriter:
         Precision of the stored signals.
     stale_chain : str
         Root attribute ``stale_chain``: how the spec differed from the design's ('' when it did not).
+    storage_compression : {'gzip', 'none'}
+        Encoding of the trace datasets (:data:`TRACE_FILTERS`).
     """
 
     def __init__(self, path: str | Path, loaded: LoadedSpec, inputs: SpecIdentity, design: Design,
-                 design_sha256: str, storage_dtype: str = "float64", stale_chain: str = ""):
+                 design_sha256: str, storage_dtype: str = "float64", stale_chain: str = "",
+                 storage_compression: str = "gzip"):
         if storage_dtype not in STORAGE_DTYPES:
             raise ValueError(f"storage_dtype {storage_dtype!r} is not one of {', '.join(STORAGE_DTYPES)}")
+        if storage_compression not in TRACE_FILTERS:
+            raise ValueError(f"storage_compression {storage_compression!r} is not one of {', '.join(TRACE_FILTERS)}")
         self.path = Path(path)
         self._obj = TracesFile(format=FORMAT_TRACES, format_version=FORMAT_VERSION, provenance=provenance_now(),
                                spec=spec_record(loaded), inputs=inputs, design_sha256=design_sha256,
-                               storage_dtype=storage_dtype, stale_chain=stale_chain, design=design, runs={},
-                               metrics={})
+                               storage_dtype=storage_dtype, storage_compression=storage_compression,
+                               stale_chain=stale_chain, design=design, runs={}, metrics={})
         self._dtype = STORAGE_DTYPES[storage_dtype]
         self._stack = ExitStack()
         self._h5: h5py.File | None = None
@@ -719,7 +757,7 @@ class TracesWriter:
             runs.attrs["description"] = declaration(TracesFile, "runs")["description"]
             met = self._h5.create_group("metrics", track_order=True)
             met.attrs["description"] = declaration(TracesFile, "metrics")["description"]
-            self.sink = H5TraceSink(runs, self._dtype, check=check)
+            self.sink = H5TraceSink(runs, self._dtype, check=check, compression=self._obj.storage_compression)
         except BaseException as exc:
             if not self._stack.__exit__(type(exc), exc, exc.__traceback__):
                 raise
@@ -747,9 +785,11 @@ class TracesWriter:
 
 
 def write_traces(path: str | Path, loaded: LoadedSpec, inputs: SpecIdentity, design: Design, design_sha256: str,
-                 traces: dict[str, Trace], metrics: dict[str, Metrics], storage_dtype: str = "float64") -> Path:
+                 traces: dict[str, Trace], metrics: dict[str, Metrics], storage_dtype: str = "float64",
+                 storage_compression: str = "gzip") -> Path:
     """Write in-memory runs to traces.h5 atomically (see :class:`TracesWriter`)."""
-    with TracesWriter(path, loaded, inputs, design, design_sha256, storage_dtype) as w:
+    with TracesWriter(path, loaded, inputs, design, design_sha256, storage_dtype,
+                      storage_compression=storage_compression) as w:
         for mode, tr in traces.items():
             w.add_run(tr, metrics.get(mode))
     return Path(path)

@@ -312,7 +312,8 @@ def _traces_writer(path: str, loaded, design_path: str):
     df = _stored_design(design_path)
     return TracesWriter(path, loaded, spec_identity(loaded), df.design, df.design_sha256,
                         loaded.spec.simulation.storage_dtype, stale_chain="montecarlo sample: truth differs from "
-                                                                          "the design's model")
+                                                                          "the design's model",
+                        storage_compression=loaded.spec.simulation.storage_compression)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -370,7 +371,7 @@ def _emulate_designed(task: SweepTask, loaded, d, plant, profile, shaping) -> tu
         from ..io.hdf5 import TracesWriter
 
         return TracesWriter(task.traces_path, loaded, spec_identity(loaded), d, content_sha256(d),
-                            s.simulation.storage_dtype)
+                            s.simulation.storage_dtype, storage_compression=s.simulation.storage_compression)
 
     return _run_modes(
         task.modes, task.traces_path, open_writer,
