@@ -7,14 +7,15 @@ force-loop bandwidth.
    the kernel alone (time inside the kernel calls), the run into a sink that discards the samples
    (kernel + reference force + noise + full-rate metrics), the run into memory (a `Trace`; adds
    copying 25 signals x 400001 samples into fresh memory), and the stored run as `dea-ic simulate`
-   writes it: into traces.h5 through the HDF5 sink, in float64 (the default) and in float32 --
-   the run with its writing (what `simulate` prints), and the whole file (header with the spec and
-   the design, the run, closing) as `dea-ic simulate --mode <mode>` writes it.
+   writes it: into traces.h5 through the HDF5 sink, in float64 (the default) and in float32, each
+   gzip-compressed (the default) and uncompressed (``simulation.storage_compression: none``) --
+   the run with its writing (what `simulate` prints), the whole file (header with the spec and
+   the design, the run, closing) as `dea-ic simulate --mode <mode>` writes it, and its size.
 2. Peak memory of a 600 s full-rate rig run (12 million samples, 2.4 GB of float64 signals), each in a
    fresh subprocess: resident set size after building the setup and a short warm-up run (VmRSS),
    and its peak during the long run (VmHWM, reset just before the run), with (a) a sink that counts and discards the samples
    (the kernel side) and (b) the HDF5 sink of `dea-ic simulate`, writing traces.h5 in float32 (and
-   (c) in float64) to a temporary folder (deleted afterwards).
+   (c) in float64; (d) float64 uncompressed, a 2.5 GB file) to a temporary folder (deleted afterwards).
 3. Cost of each stage in ns per call (each stage called 400000 times in a compiled loop with fixed
    inputs; the kernel calls the controller every 4th and the force loop every 10th sample).
 4. The closed force loop's gain |f_dea / f_ref| on the fig8c controller (k* = 0.2 N/mm) with the
@@ -29,6 +30,7 @@ import dataclasses
 import functools
 import json
 import math
+import os
 import resource
 import subprocess
 import sys
@@ -49,6 +51,11 @@ ROOT = Path(__file__).resolve().parents[1]
 REPEATS = 3
 MEMORY_RUN_S = 600.0
 STAGE_CALLS = 400_000
+STORAGE = (("float64", "gzip"), ("float32", "gzip"), ("float64", "none"), ("float32", "none"))
+"""(simulation.storage_dtype, simulation.storage_compression) of the stored runs measured."""
+MEMORY_KINDS = {"discard": ("", ""), "hdf5": ("float32", "gzip"), "hdf5-float64": ("float64", "gzip"),
+                "hdf5-float64-none": ("float64", "none")}
+"""The sinks of the 600 s memory runs: (storage dtype, compression) of the traces.h5 written."""
 
 
 @functools.cache
@@ -81,10 +88,10 @@ class DiscardSink:
         pass
 
 
-def stored_run(setup, dtype: str) -> tuple[float, float]:
+def stored_run(setup, dtype: str, compression: str = "gzip") -> tuple[float, float, int]:
     """Wall seconds of a run into traces.h5 (a temporary folder) as `dea-ic simulate` writes it: the
     run through the HDF5 sink (``RunResult.total_wall_s``, writing included) and the whole file
-    (header, run, run attributes and metrics, closing)."""
+    (header, run, run attributes and metrics, closing); and the file's size in bytes."""
     from dea_ic_cli.identity import content_sha256, spec_identity
     from dea_ic_cli.io.hdf5 import TracesWriter
     from dea_ic_cli.sim.runner import trace_of
@@ -94,10 +101,11 @@ def stored_run(setup, dtype: str) -> tuple[float, float]:
     ident, sha = spec_identity(loaded), content_sha256(design)
     with tempfile.TemporaryDirectory(dir=ROOT / "benchmarks") as tmp:
         t0 = time.perf_counter()
-        with TracesWriter(Path(tmp) / "traces.h5", loaded, ident, design, sha, dtype) as w:
+        path = Path(tmp) / "traces.h5"
+        with TracesWriter(path, loaded, ident, design, sha, dtype, storage_compression=compression) as w:
             res = run(setup, w.sink)
             w.finish_run(trace_of(setup, res), res.metrics)
-        return res.total_wall_s, time.perf_counter() - t0
+        return res.total_wall_s, time.perf_counter() - t0, path.stat().st_size
 
 
 def _status_mb(key: str) -> float:
@@ -119,15 +127,17 @@ def _reset_peak() -> bool:
 
 def memory_child(kind: str) -> None:
     """Run in a subprocess: peak RSS of a MEMORY_RUN_S full-rate rig run of fig8a into ``kind``
-    ('discard'; 'hdf5': traces.h5 in float32 through the TracesWriter of `dea-ic simulate`;
-    'hdf5-float64': the same in float64)."""
+    (one of MEMORY_KINDS: 'discard'; 'hdf5': traces.h5 in float32 through the TracesWriter of
+    `dea-ic simulate`; 'hdf5-float64': the same in float64; 'hdf5-float64-none': float64,
+    uncompressed)."""
     from dea_ic_cli.identity import content_sha256, spec_identity
     from dea_ic_cli.io.hdf5 import TracesWriter
     from dea_ic_cli.sim.runner import trace_of
 
     run(_setup("fig8a", "rig", 0.05), DiscardSink())  # compile / load the kernel
+    dtype, compression = MEMORY_KINDS[kind]
     if kind != "discard":
-        stored_run(_setup("fig8a", "rig", 0.05), "float32")  # and the sink's shuffle
+        stored_run(_setup("fig8a", "rig", 0.05), dtype, compression)  # and the sink's shuffle
     setup = _setup("fig8a", "rig", MEMORY_RUN_S)
     loaded = load_spec(ROOT / "specs" / "fig8a.yaml")
     design = _experiment("fig8a")[1]
@@ -141,8 +151,8 @@ def memory_child(kind: str) -> None:
             res = run(setup, sink)
             samples = sink.samples
         else:
-            dtype = "float64" if kind == "hdf5-float64" else "float32"
-            with TracesWriter(path, loaded, spec_identity(loaded), design, content_sha256(design), dtype) as w:
+            with TracesWriter(path, loaded, spec_identity(loaded), design, content_sha256(design), dtype,
+                              storage_compression=compression) as w:
                 res = run(setup, w.sink)
                 w.finish_run(trace_of(setup, res), res.metrics)
                 samples = w.sink.n_samples
@@ -233,9 +243,10 @@ def main() -> str:
     for mode in ("rig", "ideal"):
         setup = _setup("fig8a", mode, 20.0)
         run(_setup("fig8a", mode, 0.01), DiscardSink())
-        stored_run(_setup("fig8a", mode, 0.01), "float64")  # compile / load the sink's shuffle
+        for dtype, compression in STORAGE:  # compile / load the sink's shuffle, open each code path once
+            stored_run(_setup("fig8a", mode, 0.01), dtype, compression)
         kern, disc, mem = [], [], []
-        h5 = {dtype: ([], []) for dtype in ("float64", "float32")}
+        h5: dict[tuple[str, str], tuple[list, list, list]] = {st: ([], [], []) for st in STORAGE}
         for _ in range(REPEATS):
             t0 = time.perf_counter()
             r = run(setup, DiscardSink())
@@ -245,32 +256,34 @@ def main() -> str:
             tr, r2 = run_in_memory(setup)
             mem.append(time.perf_counter() - t0)
             del tr
-            for dtype, (runs, files) in h5.items():
-                run_s, file_s = stored_run(setup, dtype)
+            for (dtype, compression), (runs, files, sizes) in h5.items():
+                run_s, file_s, size = stored_run(setup, dtype, compression)
                 runs.append(run_s)
                 files.append(file_s)
+                sizes.append(size)
         simulated = r.t_end_s
         k, d, m = (float(np.median(x)) for x in (kern, disc, mem))
-        lines.append(f"{mode:5s}: {simulated:.1f} s of fig8a at 20 kHz (median of {REPEATS}): kernel {k:.3f} s "
+        lines.append(f"{mode:5s}: {simulated:.1f} s of fig8a at 20 kHz (median of {REPEATS}, load average "
+                     f"{os.getloadavg()[0]:.2f} after them): kernel {k:.3f} s "
                      f"({simulated / k:.0f}x real time), run into a discarding sink {d:.3f} s ({simulated / d:.0f}x), "
                      f"run into memory {m:.3f} s ({simulated / m:.0f}x); status {r.status}")
-        for dtype, (runs, files) in h5.items():
+        for (dtype, compression), (runs, files, sizes) in h5.items():
             rs, fs = float(np.median(runs)), float(np.median(files))
-            lines.append(f"{mode:5s}: stored run into traces.h5, {dtype}: run with its writing {rs:.3f} s "
-                         f"({simulated / rs:.0f}x real time, what simulate prints), whole file {fs:.3f} s "
-                         f"({simulated / fs:.0f}x real time)")
-    for kind in ("discard", "hdf5", "hdf5-float64"):
+            lines.append(f"{mode:5s}: stored run into traces.h5, {dtype}, {compression:4s}: run with its writing "
+                         f"{rs:.3f} s ({simulated / rs:.0f}x real time, what simulate prints), whole file {fs:.3f} s "
+                         f"({simulated / fs:.0f}x real time), {sizes[-1] / 1e6:.1f} MB")
+    for kind in MEMORY_KINDS:
         out = subprocess.run([sys.executable, __file__, "--memory-child", kind], capture_output=True, text=True,
                              check=True).stdout
         m = json.loads(out.strip().splitlines()[-1])
-        dtype = {"hdf5": "float32", "hdf5-float64": "float64"}.get(kind)
-        written = f", traces.h5 of {m['written_MB']:.0f} MB in {dtype}" if dtype else ""
+        dtype, compression = MEMORY_KINDS[kind]
+        written = f", traces.h5 of {m['written_MB']:.0f} MB in {dtype}, {compression}" if dtype else ""
         lines.append(f"memory, {MEMORY_RUN_S:.0f} s full-rate rig run of fig8a into a {kind} sink "
                      f"({m['samples']} samples{written}): "
                      f"peak RSS during the run {m['rss_peak_MB']:.0f} MB, {m['rss_before_MB']:.0f} MB before it "
                      f"(+{m['rss_peak_MB'] - m['rss_before_MB']:.0f} MB); {m['wall_s']:.1f} s wall "
                      f"({MEMORY_RUN_S / m['wall_s']:.0f}x real time), status {m['status']}, "
-                     f"self-sensing RMS {m['sensing_rms_um']:.2f} um")
+                     f"self-sensing RMS {m['sensing_rms_um']:.2f} um; load average {os.getloadavg()[0]:.2f}")
     lines.append(stage_costs())
     s, d, (plant, profile, shaping), dom = _experiment("fig8c")
     gains = []

@@ -618,6 +618,11 @@ class H5TraceSink:
             a = 0
             while a < m:
                 take = min(self._chunk - self._fill, m - a)
+                if self._compression == "none" and self._fill == 0 and take == self._chunk:
+                    self._write_plain(self._chunk_start, [x[a:a + take] for x in data])  # a whole chunk
+                    self._chunk_start += self._chunk
+                    a += take
+                    continue
                 if self._compression == "none":  # float32: rounded to nearest, beyond its range inf, as HDF5 converts
                     with np.errstate(over="ignore"):
                         for stage, x in zip(self._stage, data, strict=True):
@@ -640,8 +645,7 @@ class H5TraceSink:
         """Hand the staging chunks (full, or the padded last one) to the compressor; start new ones."""
         stage = self._stage
         if self._compression == "none":  # written now, the staging chunks are reused at once
-            for ds, s in zip(self._datasets, stage, strict=True):
-                ds.id.write_direct_chunk((self._chunk_start,), s)
+            self._write_plain(self._chunk_start, stage)
             self._chunk_start += self._chunk
             self._fill = 0
             return
@@ -658,6 +662,14 @@ class H5TraceSink:
         self._fill = 0
         self._write(block=False)
         self._stage = self._new_stage()
+
+    def _write_plain(self, offset: int, chunks: list[np.ndarray]) -> None:
+        """Write one whole uncompressed chunk per dataset at sample ``offset``: a float64 chunk
+        straight from the samples (the runner hands over whole, aligned chunks: no copy), any
+        other through a conversion to the dataset's type."""
+        with np.errstate(over="ignore"):  # float32: beyond its range inf, as HDF5 converts
+            for ds, x in zip(self._datasets, chunks, strict=True):
+                ds.id.write_direct_chunk((offset,), np.ascontiguousarray(x, dtype=ds.dtype))
 
     def _write(self, block: bool) -> None:
         """Write the compressed chunks in order: those already done, all of them when ``block``,
