@@ -38,6 +38,7 @@ lint: $(STAMP)  ## ruff on the package and tests, mypy on the core (model, desig
 bench: $(STAMP)  ## design, simulation, verification and study benchmarks -> benchmarks/out/
 	$(BIN)/python benchmarks/bench_design.py
 	$(BIN)/python benchmarks/bench_sim.py
+	$(BIN)/python benchmarks/bench_before_after.py
 	$(BIN)/python benchmarks/bench_verify.py
 	$(BIN)/python benchmarks/auto_domain.py
 	$(BIN)/python benchmarks/bench_studies.py

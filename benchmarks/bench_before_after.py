@@ -205,6 +205,12 @@ def main(argv: list[str] | None = None) -> str:
                          f"{med['step_s']:6.2f}s {dur / med['step_s']:5.0f}x {med['printed_rtf']:7.0f}x "
                          f"{med['peak_rss_MB']:6.0f} MB {med['file_MB']:5.0f} MB "
                          f"{'/'.join(format(m['load'], '.1f') for m in ms)}")
+    for row in long_rows:  # the fixed costs (start-up, numba cache, design, file header) cancel
+        if a.long_s > 0 and row.runs.get(a.long_s):
+            short = statistics.median(m["step_s"] for m in row.runs[a.short_s])
+            extra = row.runs[a.long_s][0]["step_s"] - short
+            lines.append(f"{row.tree.label:18s} {row.label:34s} marginal rate of the simulate step from {a.short_s:g} s "
+                         f"to {a.long_s:g} s: {(a.long_s - a.short_s) / extra:.0f}x real time")
     lines.append(f"{a.short_s:g} s rows: median of {a.repeats} (rows interleaved); {a.long_s:g} s rows: one run each. "
                  f"process: the whole `dea-ic simulate` (start-up and imports included); simulate step: "
                  f"pipeline.simulate_step (reading the design, the run, writing the file); printed: what simulate "
