@@ -174,6 +174,33 @@ def test_an_edited_force_csv_makes_the_design_stale(tmp_path):
     assert res.code == 2 and "the force CSV file changed" in res.err
 
 
+def test_uncompressed_storage_keeps_the_design_current_and_is_recorded(tmp_path):
+    """simulation.storage_compression changes how traces.h5 encodes the samples, not the samples:
+    the design made with gzip is run without --force, the file says none, the samples are the
+    gzip run's to the bit, and the manifest no longer counts the gzip simulation as current."""
+    from dea_ic_cli.identity import step_is_current
+    from dea_ic_cli.io.hdf5 import read_traces
+
+    run_spec = "simulation: {duration_s: 0.3, warmup_s: 0.1, modes: [ideal]}\n"
+    spec = write_spec(tmp_path, "raw", LIN_SPEC + run_spec)
+    assert run_cli(["design", str(spec), "-q"], tmp_path).code == 0
+    assert run_cli(["simulate", "-q"], tmp_path).code == 0
+    results = tmp_path / "results" / "raw"
+    gz = read_traces(results / "traces.h5")
+    key = json.loads((results / "manifest.json").read_text())["steps"]["simulate"]["key"]
+    spec.write_text(LIN_SPEC + run_spec.replace("modes: [ideal]", "modes: [ideal], storage_compression: none"))
+    res = run_cli(["simulate"], tmp_path)
+    assert res.code == 0, res.err
+    assert "changed after its design" not in res.err and "-> results/raw/traces.h5 (float64, none)" in res.out
+    raw = read_traces(results / "traces.h5")
+    assert (gz.storage_compression, raw.storage_compression) == ("gzip", "none") and raw.stale_chain == ""
+    for name, x in gz.runs["ideal"].signals.items():
+        assert x.tobytes() == raw.runs["ideal"].signals[name].tobytes(), name
+    with h5py.File(results / "traces.h5", "r") as h5:
+        assert h5["runs/ideal/signals/y"].compression is None
+    assert step_is_current(results, "simulate", key) == "simulate: inputs changed"
+
+
 # -- issue 11: silent wrong answers, memory, path safety -------------------------------------------
 ABOVE = ("design: {grid_points: 12, y_min_mm: 0.9, y_max_mm: 4.0, f_min_N: 0.015, f_max_N: 0.03}\n"
          "profile: {kind: linear, k_star_N_per_mm: 0.013, y0_star_mm: 4.0}\n"

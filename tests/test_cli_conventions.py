@@ -60,6 +60,7 @@ def test_every_command_that_reports_has_json(designed_dir):
     run = doc["experiments"][0]["runs"]["ideal"]
     assert run["status"] == "completed" and run["metrics"]["rms_e_i_mm"] > 0
     assert doc["experiments"][0]["traces_file"] == "results/lin/traces.h5"  # relative, as printed
+    assert (doc["experiments"][0]["storage_dtype"], doc["experiments"][0]["storage_compression"]) == ("float64", "gzip")
     doc = _json(run_cli(["report", "--json"], d))
     assert "results/lin/figures/run_lin.png" in doc["experiments"][0]["figures"]
     doc = _json(run_cli(["verify", "results/lin/design.h5", "--json"], d))

@@ -83,7 +83,7 @@ TRACE_FILTERS: dict[str, dict[str, Any]] = {"gzip": TRACE_COMPRESSION, "none": {
 """Filters of the trace datasets per ``simulation.storage_compression``: 'none' stores plain
 chunks (same chunk length, same datasets, no filter), which any HDF5 reader reads as they are.
 Measured on fig8a's 20 s rig run (benchmarks/bench_sim.py, docs/simulation.md): 'none' writes a
-file about twice (float64) or 1.6 times (float32) the size of gzip's, at a fraction of the CPU."""
+file about 2.4 (float64) or 2.7 (float32) times the size of gzip's, written two to three times faster."""
 
 TRACE_DEFLATE_LEVEL: int = TRACE_COMPRESSION["compression_opts"]
 """zlib level of the trace chunks (the level the pipeline declares)."""
