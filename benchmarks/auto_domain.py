@@ -10,8 +10,10 @@ and, for the mass-spring-damper profiles, the displacement spike (the peak |e_i|
 
 Then (``robust``) fig10a over two plant boxes: the nominal and the robust design, K, gamma,
 the box's verification, the rig run on the nominal plant and on the worst-case plant of the
-verification as the truth; and (``formulation``) the continuous and the sampled-data formulation
-on fig8a, fig8b and fig10a's shipped domains.
+verification as the truth; (``formulation``) the continuous and the sampled-data formulation
+on fig8a, fig8b and fig10a's shipped domains; and (``weights``) the weight search of
+``design.weight_search`` (design/weights.py) off and on, for the cases whose self-sensed rig loop
+fails (fig10a over both boxes, fig10a on its former 0.7-4.5 mm domain) and every shipped spec.
 
 Writes the Markdown tables to benchmarks/out/auto_domain.md (and prints them).  Run:
 ``.venv/bin/python benchmarks/auto_domain.py [--tables=domain,robust,formulation] [spec names...]``
@@ -166,15 +168,79 @@ def formulation_table(names=("fig8a", "fig8b", "fig10a")) -> list[str]:
     return out
 
 
+WEIGHT_CASES = (
+    ("fig10a", "F_n +-3 %, E_v +-10 %, robust", {"uncertainty": {**ROBUST_BOXES[0], "design": "robust"}}),
+    ("fig10a", "C10 +-10 %, E_v +-10 %, nominal", {"uncertainty": {**ROBUST_BOXES[1], "design": "nominal"}}),
+    ("fig10a", "C10 +-10 %, E_v +-10 %, robust", {"uncertainty": {**ROBUST_BOXES[1], "design": "robust"}}),
+    ("fig10a", "former domain 0.7-4.5 mm", {"design": {"y_min_mm": 0.7, "y_max_mm": 4.5}}),
+)
+"""The documented cases whose self-sensed rig loop fails (docs/design.md)."""
+
+
+def _rig_runs(loaded, d) -> str:
+    """The rig run on the nominal plant and on the verification's worst-case plant (with a box)."""
+    from dea_ic_cli.pipeline import worst_case_truth
+
+    s = loaded.spec
+    plant, profile, shaping = model_from_spec(loaded)
+    truths = [("nominal", plant)]
+    if d.verification is not None and d.verification.worst_sample is not None:
+        worst, _, _ = worst_case_truth(d, s, plant, loaded.name)
+        truths.append((f"worst-case (sample {d.verification.worst_sample})", worst))
+    out = []
+    for label, truth in truths:
+        setup = build_setup(truth, profile, shaping, d.K, s.v_max_kV, s.force, s.simulation, s.sensing, s.rig, "rig",
+                            d.y_domain_mm, model=plant)
+        _, res = run_in_memory(setup)
+        m = res.metrics
+        st = max(m.settling_times_s) if m.settling_times_s else float("nan")
+        out.append(f"{label}: {res.status}, {m.rms_e_i_mm * 1e3:.0f} um, {fmt_ms(st)} s, {m.peak_e_i_mm * 1e3:.0f} um")
+    return "; ".join(out)
+
+
+def weight_table() -> list[str]:
+    """design.weight_search off and on: status, gamma, ||K~ W|| (the spec's W), K, the failing checks,
+    design time, the search, and the rig runs of a designed gain (RMS e_i, worst settling, spike)."""
+    out = ["| case | search | status | gamma | norm K~W (spec W) | K | failing checks | design s | search: candidates "
+           "(s: result) | rig runs: truth: status, RMS e_i, worst settling, spike |", "|---|---|---|---|---|---|---|---|---|---|"]
+    cases = [(n, lbl, sec, True) for n, lbl, sec in WEIGHT_CASES]
+    cases += [(p.stem, "shipped", {}, False) for p in sorted((ROOT / "specs").glob("*.yaml"))]
+    for name, label, sections, both in cases:
+        p = ROOT / "specs" / f"{name}.yaml"
+        text = load_spec(p).text
+        for on in ((False, True) if both else (True,)):
+            loaded = parse_spec(with_sections(text, **{**sections, "design": {**sections.get("design", {}),
+                                                                              "weight_search": on}}), p)
+            t0 = time.perf_counter()
+            d = design_from_spec(loaded)
+            wall = time.perf_counter() - t0
+            gain = d.gain
+            spec_W = np.eye(len(gain)) if gain is not None else None
+            nkw = "-" if d.K_tilde is None else f"{np.linalg.norm(d.K_tilde @ spec_W):.3g}"
+            fails = "; ".join(c.describe().replace(" -> FAILED", "") for c in d.verification.failures()) \
+                if d.verification else "-"
+            ws = d.weight_search
+            srch = "not triggered" if ws is None else ", ".join(
+                f"{st.scale:g}: {'pass' if st.passed else f'fail ({st.rig_shortfall:.3g})'}" for st in ws.steps)
+            k = "[" + ", ".join(f"{x:.4g}" for x in gain) + "]" if gain is not None else "-"
+            runs = _rig_runs(loaded, d) if d.designed else "-"
+            line = (f"| {name}, {label} | {'on' if on else 'off'} | {d.status} | "
+                    f"{'-' if d.gamma is None else f'{d.gamma:.4g}'} | {nkw} | {k} | {fails or 'none'} | {wall:.1f} | "
+                    f"{srch} | {runs} |")
+            print(line, flush=True)
+            out.append(line)
+    return out
+
+
 def main(names: list[str]) -> None:
-    tables = {"domain", "robust", "formulation"}
+    tables = {"domain", "robust", "formulation", "weights"}
     if names and names[0].startswith("--tables="):
         tables = set(names[0].split("=", 1)[1].split(","))
         names = names[1:]
     lines: list[str] = []
     if "domain" in tables:
         lines += domain_table(names)
-    for key, fun in (("robust", robust_table), ("formulation", formulation_table)):
+    for key, fun in (("robust", robust_table), ("formulation", formulation_table), ("weights", weight_table)):
         if key in tables:
             part = [""] + fun()
             print("\n".join(part), flush=True)

@@ -334,6 +334,9 @@ class DesignSpec:
     dense_factor: int = _f(10, lo=10, hi=100, doc="verification grid = dense_factor x grid_points")
     lmi_margin: float = _f(1e-6, lo=0, lo_open=True, hi=1e-2, doc="strictness margin, solver units")
     refine: bool = _f(False, doc="refine the LMI gain on the BMI (19)-(20) with a full P (docs/design.md)")
+    weight_search: bool = _f(True, doc="when the gain fails a self-sensed rig-loop check, re-design with the weight "
+                                       "of x1 in W scaled (1/2, 2, then on one side to 1/16 or 16) and keep the "
+                                       "first candidate that passes every check (docs/design.md)")
     f_min_N: float | None = _f(None, lo=-FORCE_LIMIT_N, hi=FORCE_LIMIT_N, doc="force range for the "
                                                                               "achievable-region check and the "
                                                                               "operating-point checks of the "

@@ -103,6 +103,7 @@ def design_data(d, exp) -> dict[str, Any]:
         "gamma": _f(d.gamma), "norm_KW": _f(d.norm_KW), "lambda": float(d.lam),
         "y_domain_mm": list(d.y_domain_mm), "domain": domain_data(d.domain),
         "formulation": d.formulation, "formulation_note": d.formulation_note or None,
+        "weight_search": weight_search_data(d.weight_search),
         "robust_design_samples": None if d.design_samples is None else np.asarray(d.design_samples).tolist(),
         "worst_lmi_margin": None if v is None else v.worst_lmi_margin,
         "hinf_max": None if v is None else float(v.hinf_dense.max()),
@@ -115,6 +116,16 @@ def design_data(d, exp) -> dict[str, Any]:
                             for a in d.attempts],
         "design_file": show_path(exp.design_path if d.designed else exp.failed_design_path),
     }
+
+
+def weight_search_data(w) -> dict[str, Any] | None:
+    """The weight search after a failed rig-loop check: the chosen scale (None: none passed) and every candidate."""
+    if w is None:
+        return None
+    return {"state": w.state, "scale": _f(w.scale) if w.found else None, "stop": w.stop,
+            "start_rig_shortfall": _f(w.start_rig_shortfall), "seconds": w.seconds,
+            "candidates": [{k: (_f(v) if isinstance(v, float) else v) for k, v in dataclasses.asdict(st).items()}
+                           for st in w.steps]}
 
 
 def domain_data(c) -> dict[str, Any] | None:
@@ -139,6 +150,8 @@ def design_lines(d, exp) -> list[str]:
         lines.append(f"domain: explicit {d.y_domain_mm[0]:g}-{d.y_domain_mm[1]:g} mm")
     form = "continuous (24)" if d.formulation == "continuous" else "sampled-data: (24) and its counterpart at the control rate"
     lines.append(f"formulation: {form}" + (f"; {d.formulation_note}" if d.formulation_note else ""))
+    if d.weight_search is not None:
+        lines.append(d.weight_search.explain())
     if d.design_samples is not None:
         lines.append(f"robust design: the LMIs hold for the nominal plant and {len(d.design_samples)} plant samples of "
                      f"the uncertainty box")

@@ -202,13 +202,15 @@ def test_robust_design_passes_the_continuous_loop_over_the_box_that_the_nominal_
     for the nominal plant, the 4 vertices and 2 space-filling samples, one gain) passes (24) at
     every design plant and the continuous and sampled-data checks over the verification's 8 plants,
     at some cost in gamma.  What the LMIs do not impose -- the self-sensed rig loop of the sampled
-    plants -- still fails, and the design says so (verification_failed)."""
-    nominal = design_from_spec(_spec("fig10a", design={"grid_points": 20, "formulation": "continuous"},
+    plants -- still fails, and the design says so (verification_failed); without the weight search
+    (tests/test_weight_search.py, which rescues this box) the LMI design is what is checked."""
+    nominal = design_from_spec(_spec("fig10a", design={"grid_points": 20, "formulation": "continuous",
+                                                       "weight_search": False},
                                      uncertainty={**BOX, "design": "nominal"}))
     assert nominal.status == "verification_failed" and nominal.design_samples is None
     hinf = next(c for c in nominal.verification.checks if c.name.startswith("continuous H-inf norm f -> z, worst of"))
     assert not hinf.passed and hinf.value > 1.0
-    loaded = _spec("fig10a", design={"grid_points": 20, "formulation": "continuous"},
+    loaded = _spec("fig10a", design={"grid_points": 20, "formulation": "continuous", "weight_search": False},
                    uncertainty={**BOX, "design": "robust"})
     d = design_from_spec(loaded)
     assert d.design_samples is not None and d.design_samples.shape == (6, 2)

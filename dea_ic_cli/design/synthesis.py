@@ -52,6 +52,7 @@ from .loop import LoopSettings, SampledLoop, sampled_loop
 from .operating import box_equilibria
 from .refine import Refinement, refine_bmi
 from .verify import Certificate, Check, Verification, VerificationSetup, verify_design
+from .weights import WEIGHT_STATE, WeightSearch, WeightStep, rig_failures, rig_shortfall, scaled_weight, search_weight
 
 log = logging.getLogger(__name__)
 
@@ -163,6 +164,9 @@ class Design:
         "(axis 0) the LMIs were imposed for besides the nominal one; absent for a nominal design", shape="(S_d, P)"))
     domain: DomainChoice | None = field(default=None, metadata=declared(
         "-", "how an auto design domain was chosen, with the growth log (absent for an explicit domain)"))
+    weight_search: WeightSearch | None = field(default=None, metadata=declared(
+        "-", "the search on the x1 weight of W after a failed self-sensed rig-loop check: every candidate and the "
+             "chosen scale (absent when not triggered); W above is then the chosen W(s)", "(27)"))
 
     @property
     def designed(self) -> bool:
@@ -493,11 +497,13 @@ def _design(loaded: LoadedSpec) -> Design:
     ctx = model_context(loaded)
     d = spec.design
     if d.domain == "explicit":
-        return design_on_domain(ctx, explicit_domain(spec), d.grid_points, refine=d.refine, t0=t0)
+        return design_on_domain(ctx, explicit_domain(spec), d.grid_points, refine=d.refine, t0=t0,
+                                weight_search=d.weight_search)
     dp = domain_problem(ctx)
 
     def trial(domain, n):
-        return design_on_domain(ctx, domain, n, refine=d.refine and n == d.grid_points)
+        final = n == d.grid_points
+        return design_on_domain(ctx, domain, n, refine=d.refine and final, weight_search=d.weight_search and final)
 
     choice, final = choose_domain(dp, trial)
     warnings = list(final.warnings)
@@ -516,13 +522,16 @@ def _design(loaded: LoadedSpec) -> Design:
 
 
 def design_on_domain(ctx: ModelContext, domain_mm: tuple[float, float], grid_points: int, refine: bool = False,
-                     t0: float | None = None) -> Design:
+                     t0: float | None = None, weight_search: bool = False) -> Design:
     """Synthesise and verify on one domain (:func:`design_from_spec` for an explicit domain, each
     trial of an auto domain's search).
 
     ``design.formulation``: 'continuous' solves (24), 'sampled' (24) with the sampled-data
     condition; 'auto' solves (24) and, when that gain fails a sampled-data check, solves again with
-    the sampled-data condition and keeps that design if it solves.
+    the sampled-data condition and keeps that design if it solves.  With ``weight_search``, a solved
+    design that fails a self-sensed rig-loop check is designed again with W scaled on x1
+    (:mod:`.weights`; same formulation), and the first candidate that passes every check replaces
+    it; otherwise the design stays as it was, with what was tried.
     """
     t0 = time.perf_counter() if t0 is None else t0
     spec = ctx.loaded.spec
@@ -564,14 +573,24 @@ def design_on_domain(ctx: ModelContext, domain_mm: tuple[float, float], grid_poi
             note = (f"the continuous design failed the sampled-data check ({failed}), and the sampled-data "
                     f"formulation is {second.sol.outcome.replace('_', ' ')} on this domain")
     chosen = runs[-1] if runs[-1].solved else runs[0]
+    search = None
+    i_w = list(aug.state_names[:aug.n_m]).index(WEIGHT_STATE) if WEIGHT_STATE in aug.state_names[:aug.n_m] else -1
+    if weight_search and i_w >= 0 and chosen.solved and chosen.ver is not None and not chosen.ver.passed \
+            and rig_failures(chosen.ver):
+        search, found, ran = _search_weight(setup, norm0, W, i_w, chosen)
+        runs += ran
+        if found is not None:
+            chosen = found
     attempts = [a for r in runs for a in r.attempts]
     builds = [b for r in runs for b in r.builds]
     sol, norm = chosen.sol, chosen.norm
-    common: dict[str, Any] = dict(lam=lam, W=W, normalisation=norm, y_grid_mm=y, aug=aug, attempts=tuple(attempts),
+    W_used = W if chosen.cert is None else chosen.cert.W
+    common: dict[str, Any] = dict(lam=lam, W=W_used, normalisation=norm, y_grid_mm=y, aug=aug, attempts=tuple(attempts),
                   warnings=tuple(warnings), statics=statics,
                   state_names=aug.state_names[:aug.n_m], state_units=aug.state_units[:aug.n_m],
                   formulation="sampled" if chosen.sampled else "continuous", formulation_note=note,
-                  design_samples=None if setup.design_samples is None else setup.design_samples.values)
+                  design_samples=None if setup.design_samples is None else setup.design_samples.values,
+                  weight_search=search)
     verify_s = float(sum(r.ver.timings_s.get("total", 0.0) for r in runs if r.ver is not None))
 
     def timings(refine_s: float = 0.0) -> dict[str, float]:
@@ -606,8 +625,10 @@ def design_on_domain(ctx: ModelContext, domain_mm: tuple[float, float], grid_poi
     advice = "" if ver.passed else advice_for(ver, setup)
     if not ver.passed and note:
         advice += f". Formulation (auto): {note}"
+    if not ver.passed and search is not None:
+        advice += f". {search.explain()}"
     result: dict[str, Any] = dict(K=K if ver.passed else None, K_candidate=None if ver.passed else K, K_tilde=K_tilde,
-                  gamma=sol.gamma, norm_KW=norm_KW(K_tilde, W), P1=sol.P1, P2=sol.P2, Y=sol.Y, verification=ver,
+                  gamma=sol.gamma, norm_KW=norm_KW(K_tilde, W_used), P1=sol.P1, P2=sol.P2, Y=sol.Y, verification=ver,
                   Pt=sol.Pt, G21=sol.G21, G2=sol.G2)
     refinement = None
     t_ver = time.perf_counter()
@@ -622,6 +643,30 @@ def design_on_domain(ctx: ModelContext, domain_mm: tuple[float, float], grid_poi
     return Design(status=status, timings_s=timings(t_ref - t_ver), advice=advice,
                   worst_statics=worst_statics, worst_plant_label=worst_label, refinement=refinement,
                   **result, **common)
+
+
+def _search_weight(setup: VerificationSetup, norm0: Normalisation, W: np.ndarray, i_w: int,
+                   start: _Synthesis) -> tuple[WeightSearch, _Synthesis | None, list[_Synthesis]]:
+    """The weight search of :mod:`.weights` from the failed synthesis ``start``: each candidate is a
+    synthesis with W(s) in the same formulation, verified in full.  Returns the record, the chosen
+    synthesis (None when none passed) and every synthesis it ran (their solver attempts and
+    verification times count in the design's)."""
+    ran: list[_Synthesis] = []
+
+    def evaluate(s: float) -> tuple[_Synthesis, WeightStep]:
+        r = _synthesise(setup, norm0, scaled_weight(W, i_w, s), sampled=start.sampled)
+        ran.append(r)
+        if not r.solved or r.ver is None or r.K_tilde is None or r.sol.gamma is None:
+            return r, WeightStep(s, str(r.sol.outcome), float("nan"), float("nan"), float("inf"), False,
+                                 f"not solved ({r.sol.outcome})")
+        v = r.ver
+        fails = "; ".join(c.name for c in v.failures())
+        return r, WeightStep(s, str(DESIGNED if v.passed else VERIFICATION_FAILED), float(r.sol.gamma),
+                             norm_KW(r.K_tilde, W), rig_shortfall(v), bool(v.passed), fails)
+
+    assert start.ver is not None  # the caller searches only from a verified failure
+    search, found = search_weight(WEIGHT_STATE, start.ver, evaluate)
+    return search, found, ran
 
 
 def refine_design(setup: VerificationSetup, cert: Certificate) -> Refinement:
