@@ -122,3 +122,18 @@ def test_the_search_takes_the_smaller_gain_of_a_passing_first_pair_and_fails_hon
     assert found is None and not search.found and math.isnan(search.scale)
     assert search.stop == f"none of {WEIGHT_MAX_CANDIDATES} candidates passed"
     assert len(search.steps) == WEIGHT_MAX_CANDIDATES and not any(st.passed for st in search.steps)
+
+
+def test_the_search_stops_where_the_rig_loop_passes_but_another_check_fails():
+    """A failure the weight does not address (the operating point, say) ends the search at the first
+    candidate whose rig loop passes, instead of stepping on."""
+    calls = []
+
+    def evaluate(s):
+        calls.append(s)
+        rig_ok = s < 1
+        return s, WeightStep(s, "verification_failed", 1.0, 1.0, 0.0 if rig_ok else 2.0, False,
+                             "operating point: headroom" if rig_ok else "self-sensed rig loop slowest decay")
+    search, found = search_weight("x1", _Start(), evaluate)
+    assert calls == [0.5, 2.0] and found is None and "rig-loop checks pass" in search.stop
+    assert "operating point: headroom" in search.stop

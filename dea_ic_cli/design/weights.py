@@ -24,7 +24,8 @@ for the sensing; which side a failed design is on is not known before trying (th
 diagnosis of ``advice_for`` names the sensing in both cases).  The search is therefore a compass
 search in log2 s: the two first candidates s = 1/2 and 2; if neither passes, steps of a factor 2
 continue on the side whose rig-loop shortfall was smaller, up to WEIGHT_MAX_CANDIDATES designs in
-all.  Among passing candidates of the first pair the smaller ||K~ W|| (the spec's W, so that
+all; the search also stops at a candidate whose rig-loop checks pass while another check fails (an
+operating point outside the actuation range, say, which no gain moves).  Among passing candidates of the first pair the smaller ||K~ W|| (the spec's W, so that
 candidates compare) wins; beyond it the first passing one (the least change of W).
 
 Measured (docs/design.md): the rig-loop decay over s is not monotone (it passes on a window of s),
@@ -129,6 +130,12 @@ def scaled_weight(W: np.ndarray, i: int, s: float) -> np.ndarray:
     return d[:, None] * np.asarray(W, dtype=float) * d[None, :]
 
 
+def _rig_passes(st: WeightStep, n: int) -> str:
+    """Why the search stops at a candidate whose rig loop passes while other checks fail."""
+    return (f"none of {n} candidates passed: at s = {st.scale:g} the rig-loop checks pass but {st.failures} "
+            f"fail, which the weight does not address")
+
+
 def search_weight(state: str, start: Verification,
                   evaluate: Callable[[float], tuple[Any, WeightStep]]) -> tuple[WeightSearch, Any]:
     """Run the compass search of the module docstring.
@@ -169,6 +176,8 @@ def search_weight(state: str, start: Verification,
         k = min(range(len(first)), key=lambda j: badness(first[j]))
         if not math.isfinite(first[k].rig_shortfall):
             stop = f"none of {len(steps)} candidates passed (neither first candidate was solved and verified)"
+        elif first[k].rig_shortfall == 0.0:
+            stop = _rig_passes(first[k], len(steps))
         else:
             s = first[k].scale
             factor = WEIGHT_STEP_FACTOR if s > 1 else 1.0 / WEIGHT_STEP_FACTOR
@@ -179,6 +188,9 @@ def search_weight(state: str, start: Verification,
                 if st.passed:
                     chosen = len(steps) - 1
                     stop = f"s = {s:g} passed every check"
+                    break
+                if st.rig_shortfall == 0.0:
+                    stop = _rig_passes(st, len(steps))
                     break
     search = WeightSearch(state, rig_shortfall(start), tuple(steps),
                           steps[chosen].scale if chosen is not None else float("nan"), stop,
