@@ -25,11 +25,12 @@ diagnosis of ``advice_for`` names the sensing in both cases).  The search is the
 search in log2 s: the two first candidates s = 1/2 and 2; if neither passes, steps of a factor 2
 continue on the side whose rig-loop shortfall was smaller, up to WEIGHT_MAX_CANDIDATES designs in
 all; the search also stops at a candidate whose rig-loop checks pass while another check fails (an
-operating point outside the actuation range, say, which no gain moves).  Among passing candidates of the first pair the smaller ||K~ W|| (the spec's W, so that
-candidates compare) wins; beyond it the first passing one (the least change of W).
+operating point outside the actuation range, say, which no gain moves).  Among passing candidates
+of the first pair the smaller ||K~ W|| (the spec's W, so that candidates compare) wins; beyond it
+the first passing one (the least change of W).
 
-Measured (docs/design.md): the rig-loop decay over s is not monotone (it passes on a window of s),
-so the search steps rather than bisects.
+Measured (docs/design.md): the rig-loop decay is not monotone in a weight (over the weight of x_s
+it passes on a window only), so the search steps rather than bisects.
 """
 
 from __future__ import annotations
