@@ -371,6 +371,9 @@ def test_a_domain_too_wide_is_never_reported_as_designed(tmp_path):
     failed = [c["name"] for c in summary["checks"] if not c["passed"]]
     assert any(n.startswith("self-sensed rig loop slowest decay") for n in failed)
     assert "Binding:" in summary["advice"] and "narrow the design domain" in summary["advice"]
+    ws = summary["weight_search"]  # tried, nothing passed: the design fails with what was tried
+    assert ws["scale"] is None and ws["candidates"] and not any(c["passed"] for c in ws["candidates"])
+    assert "weight search" in summary["advice"]
     assert "self-sensed rig loop" in res.err and "DESIGNED" not in res.out
     res = run_cli(["design", str(spec)], tmp_path)
     assert res.code == 4 and "DESIGNED and verified" not in res.out and "VERIFICATION FAILED" in res.out

@@ -400,6 +400,7 @@ def test_uncertainty_finds_the_destabilising_corner():
     d = design_from_spec(loaded)
     v = d.verification
     assert d.status == "verification_failed" and d.K is None
+    assert d.weight_search is None  # a frozen loop unstable at a sampled plant: not the weight search's case
     unc = [c for c in v.checks if "worst of 8 plant samples" in c.name]
     assert len(unc) == 8  # six frozen-point loop checks and two operating-point checks
     abscissa = next(c for c in unc if c.name.startswith("continuous closed-loop spectral abscissa"))

@@ -160,7 +160,7 @@ def test_the_uncertainty_section_finds_the_capacitance_scale_that_moves_the_equi
     """Identified plant, Ce scaled by +-12 %: the vertices read y some 0.5 mm off, and the true
     equilibria leave the 1.6-3.2 mm domain; the worst case and its driver is the Ce scale."""
     data = yaml.safe_load((SPECS / "identified.yaml").read_text())
-    data["design"]["grid_points"] = 20
+    data["design"].update(grid_points=20, weight_search=False)  # the check's finding, not a re-design
     data["uncertainty"] = {"identified_scale": {"Ce_nF": "12%", "b21": "2%"}, "samples": 2, "seed": 3}
     d = design_from_spec(parse_spec(yaml.safe_dump(data)))
     v = d.verification

@@ -52,7 +52,7 @@ from .loop import LoopSettings, SampledLoop, sampled_loop
 from .operating import box_equilibria
 from .refine import Refinement, refine_bmi
 from .verify import Certificate, Check, Verification, VerificationSetup, verify_design
-from .weights import WEIGHT_STATE, WeightSearch, WeightStep, rig_failures, rig_shortfall, scaled_weight, search_weight
+from .weights import WEIGHT_STATE, WeightSearch, WeightStep, rig_shortfall, scaled_weight, search_weight, triggers_search
 
 log = logging.getLogger(__name__)
 
@@ -529,9 +529,9 @@ def design_on_domain(ctx: ModelContext, domain_mm: tuple[float, float], grid_poi
     ``design.formulation``: 'continuous' solves (24), 'sampled' (24) with the sampled-data
     condition; 'auto' solves (24) and, when that gain fails a sampled-data check, solves again with
     the sampled-data condition and keeps that design if it solves.  With ``weight_search``, a solved
-    design that fails a self-sensed rig-loop check is designed again with W scaled on x1
-    (:mod:`.weights`; same formulation), and the first candidate that passes every check replaces
-    it; otherwise the design stays as it was, with what was tried.
+    design that fails a self-sensed rig-loop check (and nothing else but the operating point) is
+    designed again with W scaled on x1 (:mod:`.weights`; same formulation), and the first candidate
+    that passes every check replaces it; otherwise the design stays as it was, with what was tried.
     """
     t0 = time.perf_counter() if t0 is None else t0
     spec = ctx.loaded.spec
@@ -575,8 +575,7 @@ def design_on_domain(ctx: ModelContext, domain_mm: tuple[float, float], grid_poi
     chosen = runs[-1] if runs[-1].solved else runs[0]
     search = None
     i_w = list(aug.state_names[:aug.n_m]).index(WEIGHT_STATE) if WEIGHT_STATE in aug.state_names[:aug.n_m] else -1
-    if weight_search and i_w >= 0 and chosen.solved and chosen.ver is not None and not chosen.ver.passed \
-            and rig_failures(chosen.ver):
+    if weight_search and i_w >= 0 and chosen.solved and chosen.ver is not None and triggers_search(chosen.ver):
         search, found, ran = _search_weight(setup, norm0, W, i_w, chosen)
         runs += ran
         if found is not None:

@@ -1,10 +1,11 @@
 """A verified search on the weight W of (27) when the self-sensed rig loop fails.
 
-The LMIs (24), (27) model the frozen continuous loop (and, with the sampled formulation, the
-sampled one); the self-sensed rig loop of the verification (self-sensing, observer, force loop,
-computation delay) is not in them.  When a solved design fails a rig-loop check, this module
-re-designs with another W and keeps a candidate only if it passes *every* check of the
-verification, so the search can only turn a failed design into a verified one.
+The LMIs (24), (27) model the frozen continuous loop (and, with the sampled formulation, the sampled
+one); the self-sensed rig loop of the verification (self-sensing, observer, force loop, computation
+delay) is not in them. When a solved design fails a rig-loop check while everything else but the
+operating point passes (:func:`triggers_search`), this module re-designs with another W and keeps a
+candidate only if it passes *every* check of the verification, so the search can only turn a failed
+design into a verified one.
 
 Method
 ------
@@ -65,6 +66,12 @@ three steps on one side (s down to 1/16 or up to 16)."""
 RIG_CHECK_PREFIX = "self-sensed rig loop"
 """Checks of the rig loop (nominal plant and 'worst of' the plant sample) that trigger the search."""
 
+ALSO_FAILING_PREFIXES = (RIG_CHECK_PREFIX, "operating point")
+"""Checks that may fail beside the rig loop's for the search to run: everything else (the LMIs, K =
+Y P1^-1, the continuous and sampled-data loops, at the nominal plant and over a box) must pass, so
+the search aims at what the LMIs do not model and not at a loop they do (a frozen loop unstable at
+a sampled plant asks for robust synthesis, not another weight)."""
+
 
 @dataclass(frozen=True)
 class WeightStep:
@@ -107,6 +114,13 @@ class WeightSearch:
 def rig_failures(ver: Verification) -> list:
     """The failing rig-loop checks of a verification."""
     return [c for c in ver.failures() if c.name.startswith(RIG_CHECK_PREFIX)]
+
+
+def triggers_search(ver: Verification) -> bool:
+    """A failed verification the weight search aims at: a rig-loop check fails, and every failing
+    check is a rig-loop or an operating-point check (:data:`ALSO_FAILING_PREFIXES`)."""
+    fails = ver.failures()
+    return bool(rig_failures(ver)) and all(c.name.startswith(ALSO_FAILING_PREFIXES) for c in fails)
 
 
 def rig_shortfall(ver: Verification | None) -> float:
