@@ -358,7 +358,7 @@ def test_the_former_msd_domain_is_too_fast_for_its_sensing_with_one_period_of_de
     assert _check(d, "sampled-data loop slowest decay").passed
     c = _check(d, "self-sensed rig loop slowest decay")
     assert not c.passed and c.value > 0
-    assert "too fast for its sensing" in d.advice
+    assert "the self-sensing breaks the loop" in d.advice and "too fast for its sensing" in d.advice
     _, bad = _run(old, d.K_candidate, "rig")
     no_delay = dataclasses.replace(old, spec=dataclasses.replace(
         old.spec, simulation=dataclasses.replace(old.spec.simulation, control_delay_samples=0)))

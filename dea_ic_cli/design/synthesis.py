@@ -794,10 +794,13 @@ def advice_for(ver: Verification, setup: VerificationSetup) -> str:
         rt = (None if rt_dense is None else float(rt_dense.max())) if "worst of" not in c.name \
             else ver.uncertain_rig_true_feedback_decay
         if rt is not None and rt <= ver.decay_limit_per_s:
-            reasons.append(f"the loop is too fast for its sensing ({_fmt_check(c)}): fed the true displacement the "
+            reasons.append(f"the self-sensing breaks the loop ({_fmt_check(c)}): fed the true displacement the "
                            f"same rig loop decays (slowest {rt:.3g} 1/s), with the self-sensing chain "
                            f"(RLS memory {st.T_s / max(1e-12, 1 - st.forgetting) * 1e3:.3g} ms, latency "
-                           f"{st.rls_latency_samples} samples, observer {st.observer_hz:g} Hz) it does not")
+                           f"{st.rls_latency_samples} samples, observer {st.observer_hz:g} Hz) it does not; a gain "
+                           f"too fast for its sensing is the usual cause, but a slow mode that the observer's "
+                           f"nominal model lets grow can need more feedback on the sensed displacement instead "
+                           f"(design.weight_search tries the x1 weight of W both ways)")
             want(*smaller_gain, "or ask less of the sensing: lower simulation.control_delay_samples, a faster RLS "
                                 "estimate (sensing.forgetting lower)")
         else:
