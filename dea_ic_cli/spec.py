@@ -344,6 +344,10 @@ class DesignSpec:
                                                                               "or neither (then it follows from the "
                                                                               "force input, a CSV force included)")
     f_max_N: float | None = _f(None, lo=-FORCE_LIMIT_N, hi=FORCE_LIMIT_N)
+    static_error_max_mm: float | None = _f(None, lo=0, lo_open=True, hi=Y_LIMIT_MM, doc="limit of the "
+                                           "operating-point check on the interaction error e_i at which "
+                                           "the self-sensed loop rests; default: the floor of the emulation's settling band "
+                                           "(a loop resting farther off never settles; docs/design.md)")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -4,7 +4,8 @@ Oracles: the nominal plant settles exactly on the desired point; with the deriva
 loop settles where the calibration reads the desired point (closed form through the Ce curve); with
 the observer the prediction is checked against the emulation's rig mode at constant force; a truth
 whose calibration bias moves the equilibrium out of the domain -- verified by the frozen-point checks,
-aborted by the emulation -- fails the new check.
+aborted by the emulation -- fails the new check; the observer's static offset on fig9d-robust's
+softer vertex, solved by hand from the fixed-point equation, fails the static-error check.
 """
 
 from __future__ import annotations
@@ -13,17 +14,27 @@ import dataclasses
 from functools import lru_cache
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 import yaml
+from conftest import run_cli
 from scipy.optimize import brentq
 
 from dea_ic_cli.design.loop import LoopSettings
-from dea_ic_cli.design.operating import OP_METRICS, OP_SCAN_STEP_MM, force_points, operating_points
+from dea_ic_cli.design.operating import (
+    OP_METRICS,
+    OP_SCAN_STEP_MM,
+    STATIC_ERROR_MAX_MM,
+    force_points,
+    operating_points,
+    static_error,
+)
 from dea_ic_cli.design.synthesis import design_from_spec, grids, model_from_spec
-from dea_ic_cli.design.verify import PLANT_METRICS, VerificationSetup, plant_checks
+from dea_ic_cli.design.verify import PLANT_METRICS, VerificationSetup, operating_checks, operating_metrics, plant_checks
 from dea_ic_cli.model.build import force_range, plant_from_spec
-from dea_ic_cli.model.uncertainty import ScaledPlant
+from dea_ic_cli.model.uncertainty import ScaledPlant, box_from_spec, plant_at
+from dea_ic_cli.sim.metrics import SETTLING_BAND_FLOOR_MM
 from dea_ic_cli.sim.runner import run_in_memory
 from dea_ic_cli.sim.setup import build_setup
 from dea_ic_cli.spec import load_spec, override_text, parse_spec
@@ -171,7 +182,7 @@ def test_the_uncertainty_section_finds_the_capacitance_scale_that_moves_the_equi
     i = OP_METRICS.index("op_domain_mm")
     corr = dict(zip(v.uncertain_parameter_names, v.uncertain_op_drivers[i]))
     assert abs(corr["scale:Ce_nF"]) > abs(corr["scale:b21"])
-    assert v.uncertain_op_worst.shape == (2, v.op_f_N.size)
+    assert v.uncertain_op_worst.shape == (len(OP_METRICS), v.op_f_N.size)
     assert "settles outside the design domain" in d.advice
 
 
@@ -184,7 +195,100 @@ def test_operating_arrays_round_trip_through_design_h5(tmp_path):
     write_design(f, loaded, spec_identity(loaded), d)
     v = read_design(f).design.verification
     for name in ("op_f_N", "op_y_star_mm", "op_y_rig_mm", "op_u_rig_kV2", "op_u_margin_kV2", "op_domain_excess_mm",
-                 "op_u_headroom"):
+                 "op_u_headroom", "op_static_error_mm"):
         np.testing.assert_array_equal(getattr(v, name), getattr(d.verification, name))
     assert v.u_min_kV2 == d.verification.u_min_kV2 and v.checks == d.verification.checks
-    assert dataclasses.asdict(v.checks[-1])["relation"] == ">="
+    headroom = next(c for c in v.checks if c.name.startswith("operating point: headroom"))
+    assert dataclasses.asdict(headroom)["relation"] == ">="
+
+
+def _fig9d_robust_observer(**design):
+    """fig9d-robust with the default observer (the shipped spec takes the derivative estimator), on
+    a coarser grid and the box's 4 vertices only (the worst static error sits at a vertex)."""
+    data = yaml.safe_load((SPECS / "fig9d-robust.yaml").read_text())
+    data["sensing"]["velocity_estimator"] = "observer"
+    data["design"].update(grid_points=20, **design)
+    data["uncertainty"].update(samples=0, design_samples=0)
+    return parse_spec(yaml.safe_dump(data))
+
+
+def _observer_rest_by_hand(truth, model, settings, y_star: float, f: float) -> float:
+    """The true y of the observer's fixed point (module notes of design/operating.py, step 4),
+    solved with brentq: acc (f_eq,model(y*, u) - f) + (l2 - a22,model(y*) l1) (y - y*) = 0 with
+    u = (f - f_eq,truth(y, 0)) / beta_truth(y) and y_raw = y (C10 and E_v leave Ce(y) alone)."""
+    l1, l2 = settings.observer_gains
+    ys = np.array([y_star])
+
+    def residual(y):
+        ya = np.array([y])
+        u = (f - truth.f_eq(ya, 0.0)[0]) / truth.beta_N_per_kV2(ya)[0]
+        miss = model.f_eq(ys, 0.0)[0] + model.beta_N_per_kV2(ys)[0] * u - f
+        return model.acc_mm_per_s2_per_N * miss + (l2 - model.a22(ys)[0] * l1) * (y - y_star)
+    return brentq(residual, y_star - 0.3, y_star + 0.3, xtol=1e-10)
+
+
+def test_the_observer_offset_on_a_softer_membrane_fails_the_static_error_check():
+    """fig9d-robust with the observer: every other check passes over the C10/E_v +-10 % box, but on
+    the soft vertex the loop rests 82 um off y*(f) at the lowest force, an interaction error of
+    92 um (the emulation's worst-case rig run never settles, docs/design.md): the design fails on
+    the static error, with the advice to take the derivative estimator.  The value agrees with a
+    hand solution of the observer's fixed point; the nominal plant rests on y*(f); a spec limit
+    above the offset passes."""
+    loaded = _fig9d_robust_observer()
+    d = design_from_spec(loaded)
+    v = d.verification
+    assert d.status == "verification_failed"
+    failed = [c.name for c in v.failures()]
+    assert failed == ["operating point: static error |e_i| of the rig loop at rest (mm), worst of 4 plant samples"]
+    assert "sensing.velocity_estimator: derivative" in d.advice
+    nominal = next(c for c in v.checks if c.name == "operating point: static error |e_i| of the rig loop at rest (mm)")
+    assert nominal.passed and nominal.value < ROOT_TOL_MM
+    assert nominal.limit == STATIC_ERROR_MAX_MM == SETTLING_BAND_FLOOR_MM  # the emulation's band floor
+    np.testing.assert_array_less(v.op_static_error_mm, ROOT_TOL_MM)
+    # the worst sample against the hand solution, at the force where the check found it
+    i = OP_METRICS.index("op_static_error_mm")
+    j = int(np.argmax(v.uncertain_op_worst_by_sample[:, i]))
+    k = int(np.argmax(v.uncertain_op_worst[i]))
+    plant, profile, _ = model_from_spec(loaded)
+    truth = plant_at(plant, box_from_spec(loaded.spec), v.uncertain_samples[j])
+    np.testing.assert_array_equal(truth.Ce_nF(v.y_dense_mm), plant.Ce_nF(v.y_dense_mm))  # y_raw = y
+    y_star, f = float(v.op_y_star_mm[k]), float(v.op_f_N[k])
+    y_hand = _observer_rest_by_hand(truth, plant, LoopSettings.from_spec(loaded.spec), y_star, f)
+    k_star = profile.k_star_N_per_mm * np.exp(profile.alpha_per_mm * (profile.y0_star_mm - y_hand))  # stiffening (9)
+    e_hand = y_hand - (profile.y0_star_mm - f / k_star)  # (11) at the true y
+    assert e_hand == pytest.approx(v.uncertain_op_worst_by_sample[j, i], abs=ROOT_TOL_MM)
+    assert 0.07 < y_hand - y_star < 0.09 and 0.085 < e_hand < 0.1  # 82 um off y*, e_i 92 um: 4.6x the limit
+    # the limit is the spec's when given: 0.1 mm passes this offset
+    loose = _fig9d_robust_observer(static_error_max_mm=0.1)
+    setup = VerificationSetup.from_spec(loose.spec, plant, profile, model_from_spec(loose)[2], *grids(loose.spec),
+                                        force_range(loose.spec))
+    op = operating_metrics(setup, truth, v.y_dense_mm, np.zeros_like(v.y_dense_mm))
+    c = operating_checks(op)[i]
+    assert c.limit == 0.1 and c.passed and c.value == pytest.approx(e_hand, abs=ROOT_TOL_MM)
+    assert static_error(op.points, profile)[k] == c.value
+
+
+def test_a_design_file_without_the_static_error_reads_as_written_by_other_code(tmp_path):
+    """A design.h5 from before the static-error check lacks /design/verification/op_static_error_mm
+    (and its box arrays have 2 operating-point columns): reading it gives the one-line 'written by
+    other code, rerun' error (exit 6 from the CLI), not a traceback."""
+    from dea_ic_cli.errors import ResultFileError
+    from dea_ic_cli.identity import spec_identity
+    from dea_ic_cli.io.hdf5 import read_design, write_design
+
+    loaded, _, _, d = _fig8a()
+    f = tmp_path / "design.h5"
+    write_design(f, loaded, spec_identity(loaded), d)
+    with h5py.File(f, "r+") as h5:
+        names = []
+        h5.visititems(lambda n, o: names.append(n) if n.endswith("op_static_error_mm") else None)
+        assert names  # the new array is stored
+        for n in names:
+            del h5[n]
+        h5["inputs"].attrs["code_version"] = "0.1.0+000000000000"  # what the older code wrote
+    with pytest.raises(ResultFileError, match=r"written by dea-ic 0\.1\.0\+000000000000, not readable by this one.*"
+                                              r"rerun 'dea-ic design SPEC'"):
+        read_design(f)
+    res = run_cli(["verify", str(f)], tmp_path)
+    assert res.code == 6 and "Traceback" not in res.err, res.err
+    assert "written by dea-ic 0.1.0+000000000000" in res.err and len(res.err.strip().splitlines()) == 1, res.err

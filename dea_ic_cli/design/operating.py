@@ -42,6 +42,11 @@ the calibration and observer shift it by up to 0.26 mm (``tests/test_operating_p
 static bias that :func:`~dea_ic_cli.sensing.linear.measure_sensing_noise` reports for its synthetic
 record (about -20 um on fig8a) is not added: it does not appear in the emulation's steady state.
 
+The certificate checks three things of it (:data:`OP_METRICS`): the true equilibrium lies in the
+design domain, the holding u keeps its noise margin inside the actuation range, and the
+interaction error the loop keeps at rest (:func:`static_error`, (11) at the true y) stays within
+the emulation's narrowest settling band (:data:`STATIC_ERROR_MAX_MM`), or its steps never settle.
+
 This is a *static* analysis: it says where the loop settles for a constant force, not that the
 transient between forces stays inside the domain or the range (the frozen-point checks bound the
 local dynamics, not the path).  It is a necessary condition, not a proof.
@@ -56,6 +61,7 @@ import numpy as np
 from ..model.plant import Plant
 from ..model.profiles import Profile
 from ..model.statics import desired_displacement
+from ..sim.metrics import SETTLING_BAND_FLOOR_MM
 from .loop import LoopSettings
 
 CAL_SCAN_POINTS = 4001
@@ -88,10 +94,22 @@ U_NOISE_SIGMAS = 3.0
 the rig loop predicts at the operating point: three standard deviations, so that the noise alone
 drives u into a limit less than 0.3 % of the time (the reasoning of ``NOISE_U_RMS_MAX_FRACTION``)."""
 
-OP_METRICS = ("op_domain_mm", "op_u_headroom")
+STATIC_ERROR_MAX_MM = SETTLING_BAND_FLOOR_MM
+"""Default limit of the static interaction error (:func:`static_error`; ``design.static_error_max_mm``
+overrides it):
+the floor of the emulation's settling band.  The emulation calls a step settled when the trailing
+mean of |e_i_true| enters a band that is never narrower than this floor; a loop resting farther
+than that from the desired curve therefore never settles after a step whose band is the floor,
+and settles after a larger step only because that step's band (5 % of its desired travel, or the
+force-noise floor) happens to be wider.  Whether the operating point is accurate should not hang
+on the size of the test signal's steps, so the limit is the floor every band shares."""
+
+OP_METRICS = ("op_domain_mm", "op_u_headroom", "op_static_error_mm")
 """Operating-point quantities of the certificate, per plant: the largest excess of the true
-equilibrium beyond the design domain (mm, <= ``OP_DOMAIN_TOL_MM`` required) and the smallest headroom of the holding u
-beyond its noise margin, as a fraction of the actuation range (>= 0 required)."""
+equilibrium beyond the design domain (mm, <= ``OP_DOMAIN_TOL_MM`` required), the smallest headroom of the holding u
+beyond its noise margin, as a fraction of the actuation range (>= 0 required), and the largest interaction error
+|e_i| the rig loop keeps at rest (:func:`static_error`; mm, <= ``STATIC_ERROR_MAX_MM`` or the spec's
+``design.static_error_max_mm``)."""
 
 
 def believed_displacement(truth: Plant, model: Plant, y_mm: np.ndarray, span_mm: tuple[float, float]):
@@ -199,6 +217,30 @@ def domain_excess(ops: OperatingPoints, y_domain_mm: tuple[float, float]) -> np.
     def excess(y):
         return np.where(np.isfinite(y), np.maximum(lo - y, y - hi), np.inf)
     return np.maximum(excess(ops.y_rig_mm), excess(ops.y_star_mm))
+
+
+def static_error(ops: OperatingPoints, profile: Profile) -> np.ndarray:
+    """Per force, the interaction error the rig loop keeps at rest, |e_i| = |y - y0* + f / k*(y)| at
+    the true equilibrium y = y_rig, mm (+inf where no equilibrium was found).
+
+    Notes
+    -----
+    (9), (11): the emulation's true interaction error ``e_i_true`` is y - y*(y, f) with the desired
+    displacement y* = y0* - f / k*(y) taken at the *true* y (for the mass-spring-damper (10), its
+    state at rest, y0* - f / k*), and its settling band is applied to that.  For the linear and msd
+    profiles this is exactly |y_rig - y*(f)|; for the softening and stiffening ones (9) it is
+    |y_rig - y*(f)| times the slope 1 - f k*'(y) / k*(y)^2 of e_i in y (about 1.2 on fig9d's
+    stiffening profile), so the check measures what the emulation measures.
+
+    Only the rig mode is counted: in the ideal mode the controller reads the true y, so the
+    integral action of (12) holds e_i itself at 0 (11) and the ideal mode's static error is 0 by
+    construction (``y_star_mm`` is its equilibrium).  With the nominal plant as the truth the rig's
+    is 0 as well, up to the scan's interpolation (below 1 nm on the shipped specs).
+    """
+    ok = np.isfinite(ops.y_rig_mm) & np.isfinite(ops.y_star_mm)
+    y = np.where(ok, ops.y_rig_mm, profile.y0_star_mm)
+    e_i = y - (profile.y0_star_mm - ops.f_N / profile.k_star(y))  # (9), (11) at the true y
+    return np.where(ok, np.abs(e_i), np.inf)
 
 
 def u_headroom(ops: OperatingPoints, u_noise_rms_kV2: np.ndarray, u_min_kV2: float, u_max_kV2: float,

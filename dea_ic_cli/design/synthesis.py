@@ -828,6 +828,22 @@ def advice_for(ver: Verification, setup: VerificationSetup) -> str:
                        f"range ({_fmt_check(c)}): u would sit at a limit and the integral action would wind up")
         want("narrow the force range or move the profile (profile.y0_star_mm, k_star) so that the desired curve keeps "
              "away from the 0 V and v_max static curves", "raise v_max_kV", "lower the measurement noise or the gain")
+    op_err = [c for c in fails if c.name.startswith("operating point: static error")]
+    if op_err:
+        c = op_err[0]
+        at = ""
+        if ver.op_f_N is not None and ver.op_y_star_mm is not None and c.where_y_mm is not None:
+            k = int(np.argmin(np.abs(np.asarray(ver.op_y_star_mm) - c.where_y_mm)))
+            at = f" at f = {float(ver.op_f_N[k]):.4g} N"
+        reasons.append(f"for a constant force the self-sensed loop rests off the desired curve ({_fmt_check(c)}{at}, "
+                       f"y* the desired displacement): "
+                       f"the offset alone keeps e_i outside a settling band that narrow, so a step never settles; the "
+                       f"integral action holds the estimate "
+                       f"on y*(f), and the true actuator sits where that estimate is produced (the nominal "
+                       f"calibration Ce(y) read on this plant's Ce, the observer's static offset)")
+        if st.velocity_estimator == "observer":
+            want("use sensing.velocity_estimator: derivative (unit static gain: no observer offset)")
+        want("if the experiment tolerates the offset, raise design.static_error_max_mm")
     if any("worst of" in n for n in names) and ver.worst_sample is not None and setup.samples is not None:
         reasons.append(f"worst-case plant: sample {ver.worst_sample} ({setup.samples.describe(ver.worst_sample)}); "
                        f"the design for the nominal plant does not carry it")

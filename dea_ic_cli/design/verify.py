@@ -23,9 +23,11 @@ Operating point (:mod:`.operating`, when the experiment's force range is known)
     where the loop settles for each constant force of the experiment's range: the controller puts
     its estimate on the desired curve, the true actuator sits wherever that estimate is produced
     (calibration bias of the model's Ce(y) on the truth's, the observer's static offset).  That true
-    equilibrium must lie in the design domain and the u holding it must keep ``U_NOISE_SIGMAS``
-    noise RMS of headroom inside the actuation range.  Static: a necessary condition, not a proof
-    that the transients stay inside.
+    equilibrium must lie in the design domain, the u holding it must keep ``U_NOISE_SIGMAS``
+    noise RMS of headroom inside the actuation range, and its interaction error at rest (11) must
+    stay within ``STATIC_ERROR_MAX_MM`` (or ``design.static_error_max_mm``), or the emulation's
+    steps never settle.  Static: a necessary condition, not a proof that the
+    transients stay inside.
 Plant uncertainty (when the spec has an ``uncertainty`` section)
     the continuous, sampled-data, rig and operating-point checks with the same K for every plant of a sample of the
     parameter box (the nominal model in the calibration and the observer, the sampled plant as the
@@ -60,12 +62,14 @@ from .norms import HINF_REL_TOL, hinf_norm, hinf_norm_batch  # noqa: F401  (hinf
 from .operating import (
     OP_DOMAIN_TOL_MM,
     OP_METRICS,
+    STATIC_ERROR_MAX_MM,
     U_NOISE_SIGMAS,
     OperatingPoints,
     believed_displacement,
     domain_excess,
     force_points,
     operating_points,
+    static_error,
     u_headroom,
 )
 
@@ -274,20 +278,24 @@ class Verification:
     op_u_headroom: np.ndarray | None = field(default=None, metadata=declared(
         "-", "operating point: headroom of the holding u from the range limits beyond its noise margin, as a "
         "fraction of the actuation range (>= 0 required), axis 0 = force", shape="(n_f,)"))
+    op_static_error_mm: np.ndarray | None = field(default=None, metadata=declared(
+        "mm", "operating point: interaction error |e_i| = |y - y0* + f / k*(y)| the self-sensed rig loop keeps at its "
+        "rest point y_rig (|y_rig - y*(f)| for the linear and msd profiles; nominal plant; the ideal mode's is 0 by "
+        "construction; inf: none found), axis 0 = force", "(9), (11)", shape="(n_f,)"))
     u_min_kV2: float = field(default=float("nan"), metadata=declared("kV^2", "lower end of the rig's actuation range of u"))
     u_max_kV2: float = field(default=float("nan"), metadata=declared("kV^2", "upper end of the rig's actuation range of u"))
     uncertain_op_worst_by_sample: np.ndarray | None = field(default=None, metadata=declared(
-        "mm; fraction of the actuation range", "operating-point quantities (OP_METRICS: domain excess, u headroom), "
-        "worst over the forces, axis 0 = sample, axis 1 = quantity", shape="(S, 2)"))
+        "mm; fraction of the actuation range; mm", "operating-point quantities (OP_METRICS: domain excess, u headroom, "
+        "static error), worst over the forces, axis 0 = sample, axis 1 = quantity", shape="(S, 3)"))
     uncertain_op_y_by_sample: np.ndarray | None = field(default=None, metadata=declared(
         "mm", "desired displacement y*(f) at the force of each worst operating-point value, axis 0 = sample, "
-        "axis 1 = quantity", shape="(S, 2)"))
+        "axis 1 = quantity", shape="(S, 3)"))
     uncertain_op_worst: np.ndarray | None = field(default=None, metadata=declared(
-        "mm; fraction of the actuation range", "operating-point quantities, worst over the samples, axis 0 = "
-        "quantity (OP_METRICS), axis 1 = force (op_f_N)", shape="(2, n_f)"))
+        "mm; fraction of the actuation range; mm", "operating-point quantities, worst over the samples, axis 0 = "
+        "quantity (OP_METRICS), axis 1 = force (op_f_N)", shape="(3, n_f)"))
     uncertain_op_drivers: np.ndarray | None = field(default=None, metadata=declared(
         "-", "rank correlation of each parameter with each operating-point quantity's worst value, axis 0 = "
-        "quantity, axis 1 = parameter", shape="(2, P)"))
+        "quantity, axis 1 = parameter", shape="(3, P)"))
     worst_sample: int | None = field(default=None, metadata=declared(
         "-", "index of the worst-case plant sample (the worst of the least-margin uncertain check)"))
     timings_s: dict[str, float] = field(default_factory=dict, metadata=declared(
@@ -595,6 +603,9 @@ class OperatingResult:
     u_margin_kV2: np.ndarray
     domain_excess_mm: np.ndarray
     u_headroom: np.ndarray
+    static_error_mm: np.ndarray
+    static_error_max_mm: float
+    """Limit of the static error: ``design.static_error_max_mm``, else ``STATIC_ERROR_MAX_MM``."""
 
 
 def operating_metrics(setup: VerificationSetup, truth: Plant, y_mm: np.ndarray,
@@ -610,34 +621,43 @@ def operating_metrics(setup: VerificationSetup, truth: Plant, y_mm: np.ndarray,
     noise = np.nan_to_num(np.asarray(u_noise_rms_kV2, dtype=float), nan=0.0, posinf=0.0)
     y_at = np.where(np.isfinite(ops.y_rig_mm), ops.y_rig_mm, ops.y_star_mm)
     margin = np.interp(np.nan_to_num(y_at, nan=dom[0]), y_mm, noise) * U_NOISE_SIGMAS
+    lim = setup.spec.design.static_error_max_mm
     return OperatingResult(ops, margin, domain_excess(ops, dom),
                            u_headroom(ops, margin / U_NOISE_SIGMAS, st.u_min_kV2, st.u_max_kV2, st.v_max_kV,
-                                      st.u_range_kV2))
+                                      st.u_range_kV2),
+                           static_error(ops, setup.profile), STATIC_ERROR_MAX_MM if lim is None else float(lim))
 
 
-OP_LABELS = {"op_domain_mm": ("operating point: true equilibrium beyond the design domain (mm)", "<=",
-                              OP_DOMAIN_TOL_MM),
+OP_LABELS = {"op_domain_mm": ("operating point: true equilibrium beyond the design domain (mm)", "<="),
              "op_u_headroom": (f"operating point: headroom of the holding u beyond {U_NOISE_SIGMAS:g} noise RMS / "
-                               "actuation range", ">=", 0.0)}
-"""Check name, relation and limit of each operating-point quantity."""
+                               "actuation range", ">="),
+             "op_static_error_mm": ("operating point: static error |e_i| of the rig loop at rest (mm)", "<=")}
+"""Check name and relation of each operating-point quantity (limits: :func:`op_limits`)."""
+
+
+def op_limits(op: OperatingResult) -> dict[str, float]:
+    """The limit of each OP_METRICS quantity (the static error's may come from the spec)."""
+    return {"op_domain_mm": OP_DOMAIN_TOL_MM, "op_u_headroom": 0.0, "op_static_error_mm": op.static_error_max_mm}
 
 
 def _op_worst(op: OperatingResult) -> list[tuple[float, float]]:
-    """(worst value, y* there) of each OP_METRICS quantity: the largest domain excess, the least headroom."""
+    """(worst value, y* there) of each OP_METRICS quantity: the largest domain excess, the least
+    headroom, the largest static error."""
     out = []
-    for vals, sign in ((op.domain_excess_mm, 1.0), (op.u_headroom, -1.0)):
+    for vals, sign in ((op.domain_excess_mm, 1.0), (op.u_headroom, -1.0), (op.static_error_mm, 1.0)):
         k = int(np.argmax(sign * vals))
         out.append((float(vals[k]), float(op.points.y_star_mm[k])))
     return out
 
 
 def operating_checks(op: OperatingResult | None, suffix: str = "") -> list[Check]:
-    """The two operating-point checks of one plant (none without a force range)."""
+    """The operating-point checks of one plant, in the order of OP_METRICS (none without a force range)."""
     if op is None:
         return []
     out = []
+    limits = op_limits(op)
     for name, (v, w) in zip(OP_METRICS, _op_worst(op)):
-        text, rel, lim = OP_LABELS[name]
+        (text, rel), lim = OP_LABELS[name], limits[name]
         ok = v <= lim if rel == "<=" else v >= lim
         out.append(Check(f"{text}{suffix}", v, rel, lim, bool(ok), w if np.isfinite(w) else None))
     return out
@@ -649,7 +669,8 @@ def plant_checks(setup: VerificationSetup, K: np.ndarray, truth: Plant, lam: flo
     the model of the calibration and the observer: the checks of the uncertainty section for a
     single plant (continuous spectral abscissa and H-inf norm, sampled-data decay and l2 gain,
     self-sensed rig decay and noise) on the dense grid, then the operating point over the
-    experiment's force range (true equilibrium in the domain, headroom of the holding u), one
+    experiment's force range (true equilibrium in the domain, headroom of the holding u, static
+    error), one
     :class:`Check` each in the order of :data:`PLANT_METRICS` (the operating-point checks only when
     ``setup.f_range_N`` is known).  Like the uncertainty section, this verifies one sampled plant; it
     proves nothing between samples, and the operating point is static.
@@ -773,22 +794,28 @@ def _uncertain(setup: VerificationSetup, smp: PlantSample, K: np.ndarray, y: np.
     op_arrays: dict = {}
     ops_ok = [o for o in op_results if o is not None]
     if ops_ok and len(ops_ok) == S:
-        opw = np.array([[v for v, _ in _op_worst(o)] for o in ops_ok])  # (S, 2)
+        opw = np.array([[v for v, _ in _op_worst(o)] for o in ops_ok])  # (S, len(OP_METRICS))
         opy = np.array([[w for _, w in _op_worst(o)] for o in ops_ok])
         width = setup.y_domain_mm[1] - setup.y_domain_mm[0]
+        limits = op_limits(ops_ok[0])
         for i, name in enumerate(OP_METRICS):
-            text, rel, lim = OP_LABELS[name]
+            (text, rel), lim = OP_LABELS[name], limits[name]
             j = int(np.argmax(opw[:, i])) if rel == "<=" else int(np.argmin(opw[:, i]))
             v = float(opw[j, i])
             ok = v <= lim if rel == "<=" else v >= lim
             checks.append(Check(f"{text}, worst of {S} plant samples", v, rel, lim, bool(ok),
                                 float(opy[j, i]) if np.isfinite(opy[j, i]) else None))
-            margins.append((lim - v) / width if rel == "<=" else v - lim)
+            # relative margins: the domain excess against the domain's width (its limit is a tolerance),
+            # the headroom is already a fraction, the static error against its limit
+            margins.append((lim - v) / width if name == "op_domain_mm" else
+                           v - lim if name == "op_u_headroom" else (lim - v) / lim)
             worst_of.append(j)
         op_arrays = dict(uncertain_op_worst_by_sample=opw, uncertain_op_y_by_sample=opy,
                          uncertain_op_worst=np.stack([np.max([o.domain_excess_mm for o in ops_ok], axis=0),
-                                                      np.min([o.u_headroom for o in ops_ok], axis=0)]),
-                         uncertain_op_drivers=np.array([spearman(smp.values, opw[:, i]) for i in range(2)]))
+                                                      np.min([o.u_headroom for o in ops_ok], axis=0),
+                                                      np.max([o.static_error_mm for o in ops_ok], axis=0)]),
+                         uncertain_op_drivers=np.array([spearman(smp.values, opw[:, i])
+                                                        for i in range(len(OP_METRICS))]))
     binding = int(np.argmin(margins))
     worst = worst_of[binding]
     drivers = np.array([spearman(smp.values, worst_by_sample[:, i]) for i in range(nm)])
@@ -854,7 +881,8 @@ def verify_design(setup: VerificationSetup, cert: Certificate, uncertainty: bool
     if op is not None:
         op_fields = dict(op_f_N=op.points.f_N, op_y_star_mm=op.points.y_star_mm, op_y_rig_mm=op.points.y_rig_mm,
                          op_u_rig_kV2=op.points.u_rig_kV2, op_u_margin_kV2=op.u_margin_kV2,
-                         op_domain_excess_mm=op.domain_excess_mm, op_u_headroom=op.u_headroom)
+                         op_domain_excess_mm=op.domain_excess_mm, op_u_headroom=op.u_headroom,
+                         op_static_error_mm=op.static_error_mm)
 
     arrays: dict = {}
     if uncertainty and setup.samples is not None:

@@ -612,7 +612,7 @@ def _operating_point_panels(v: Verification, axs, worst: dict, style: FigureStyl
     (nominal and, with uncertainty, the worst plant sample): panels g, h (and i, the holding u
     itself, when there is room) of the verification figure."""
     L = style.label
-    titles = (("g", "Operating point: true equilibrium beyond the domain", "equilibrium beyond domain"),
+    titles = (("g", "Operating point: equilibrium beyond the domain; static error", "equilibrium beyond domain"),
               ("h", "Operating point: headroom of the holding u", "headroom of u"),
               ("i", "Operating point: holding u, nominal plant (rig)", "holding u"))
     for ax, (letter, text, short) in zip(axs, titles):
@@ -629,7 +629,16 @@ def _operating_point_panels(v: Verification, axs, worst: dict, style: FigureStyl
     ax.axhline(0.0 if lim is None else lim, color="tab:red", lw=style.lw(1.2), ls="--", label="limit")
     if v.uncertain_op_worst is not None:
         ax.plot(ys, _finite(v.uncertain_op_worst[0]), label=L("worst plant sample", "worst sample"), **worst)
-    ax.set_ylabel(_label("excess", units_of(Verification, "op_domain_excess_mm")))
+    if v.op_static_error_mm is not None:  # absent from a file written before the static-error check
+        err = dict(color="tab:orange", lw=style.lw(1.1))  # purple dashes are the worst plant sample's
+        ax.plot(ys, _finite(v.op_static_error_mm), label=L("static error |e_i| at rest, nominal", "static error"), **err)
+        lim_e = _check_limit(v, "operating point: static error")
+        if lim_e is not None:
+            ax.axhline(lim_e, ls="-.", label=L("static error limit", "its limit"), **err)
+        if v.uncertain_op_worst is not None and len(v.uncertain_op_worst) > 2:
+            ax.plot(ys, _finite(v.uncertain_op_worst[2]), ls=":", label=L("static error, worst plant sample",
+                                                                          "its worst sample"), **err)
+    ax.set_ylabel(_label(L("excess; static error", "excess; error"), units_of(Verification, "op_domain_excess_mm")))
     ax = axs[1]
     ax.plot(ys, _finite(v.op_u_headroom), color="tab:blue", lw=lw, label=L("nominal plant", "nominal"))
     ax.axhline(0.0, color="tab:red", lw=style.lw(1.2), ls="--", label="limit")

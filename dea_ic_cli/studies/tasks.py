@@ -39,7 +39,7 @@ METRIC_COLUMNS = ("rms_e_i_mm", "peak_e_i_mm", "settling_max_s", "unsettled_step
 time over the force steps, inf if one never settled; how many never settled; simulated and wall time)."""
 
 CERT_METRICS = ("spectral_abscissa", "hinf", "sampled_decay", "sampled_hinf", "rig_decay", "u_noise_fraction",
-                "op_domain_mm", "op_u_headroom")
+                "op_domain_mm", "op_u_headroom", "op_static_error_mm")
 """The loop-certificate values per Monte-Carlo sample, in the order of the checks of
 ``design.verify.plant_checks`` (``design.verify.PLANT_METRICS``)."""
 
