@@ -60,15 +60,16 @@ def test_design_writes_verified_design_and_json(tmp_path):
     assert res.code == 0, res.err
     summary = json.loads(res.out)
     assert summary["status"] == "designed" and len(summary["K"]) == 3
-    # 9 of the certificate, 4 of the loop, 2 of the operating point
-    assert [c["passed"] for c in summary["checks"]] == [True] * 15
+    # 9 of the certificate, 4 of the loop, 3 of the operating point
+    assert [c["passed"] for c in summary["checks"]] == [True] * 16
+    assert summary["checks"][-1]["name"].startswith("operating point: static error")
     f = tmp_path / "results" / "lin" / "design.h5"
     with h5py.File(f) as h5:
         assert h5["design/K"].attrs["units"] == "kV^2 per unit of each x_m entry (K_element_units)"
         assert list(h5["design"].attrs["state_units"]) == ["mm s", "mm", "mm/s"]
     assert not list(f.parent.glob(".*tmp*"))  # no temporary file left behind
     res = run_cli(["verify", str(f)], tmp_path)
-    assert res.code == 0 and "certificate verified (15 checks passed)" in res.out
+    assert res.code == 0 and "certificate verified (16 checks passed)" in res.out
 
 
 def test_infeasible_design_exits_3(tmp_path):

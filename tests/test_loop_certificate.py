@@ -402,7 +402,7 @@ def test_uncertainty_finds_the_destabilising_corner():
     assert d.status == "verification_failed" and d.K is None
     assert d.weight_search is None  # a frozen loop unstable at a sampled plant: not the weight search's case
     unc = [c for c in v.checks if "worst of 8 plant samples" in c.name]
-    assert len(unc) == 8  # six frozen-point loop checks and two operating-point checks
+    assert len(unc) == 9  # six frozen-point loop checks and three operating-point checks
     abscissa = next(c for c in unc if c.name.startswith("continuous closed-loop spectral abscissa"))
     assert not abscissa.passed and abscissa.value > 0
     assert v.uncertain_parameter_names == ("F_n_N", "C10_MPa")
