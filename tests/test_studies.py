@@ -156,6 +156,10 @@ def test_a_100_draw_montecarlo_of_a_shipped_spec(tmp_path):
     # self-sensing moves the equilibrium out of the domain or the u range (without it, 21 of these passed)
     assert agree["certificate_passes_run_fails"] == 0 and agree["certificate_passes_run_completes"] > 0
     assert set(rig["completed_outside_domain"]) == {"certificate_passes", "certificate_fails"}
+    acc = rig["completed_rms_e_i_mm"]  # the RMS error of the completed runs, split by verdict
+    assert acc["certificate_passes"]["n"] == agree["certificate_passes_run_completes"]
+    assert acc["certificate_fails"]["n"] == agree["certificate_fails_run_completes"]
+    assert acc["certificate_passes"]["max"] <= acc["certificate_fails"]["max"]  # the static-error check fails the worst
     assert json.loads((folder / "summary.json").read_text())["modes"]["rig"]["outcomes"] == rig["outcomes"]
     assert (folder / "table.csv").read_text().count("\n") == MC_N + 1
     assert (folder / "figures" / "study_distributions.png").stat().st_size > 10_000

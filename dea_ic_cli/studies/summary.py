@@ -230,6 +230,15 @@ def summarise(cols: dict[str, list], params: list[str], kind: str, study: dict[s
                 "certificate_passes": int(sum((c is True) and o for c, o in zip(cert, outside))),
                 "certificate_fails": int(sum((c is False) and o for c, o in zip(cert, outside))),
             }
+            # how well the completed runs track the profile, by verdict: a run can complete (stay in the
+            # domain, unsaturated) and still rest off the desired curve, which the certificate's static-error
+            # check judges and the outcome does not
+            rms = np.array(cols["rms_e_i_mm"], dtype=float)[sel]
+            m["completed_rms_e_i_mm"] = {}
+            for key, verdict in (("certificate_passes", True), ("certificate_fails", False)):
+                v = rms[run_ok & np.array([c is verdict for c in cert], dtype=bool) & np.isfinite(rms)]
+                m["completed_rms_e_i_mm"][key] = {"n": int(v.size), "median": float(np.median(v)) if v.size else math.nan,
+                                                  "max": float(v.max()) if v.size else math.nan}
             agree = m["certificate_vs_emulation"]
             judged = n - agree["certificate_not_evaluated"]
             m["certificate_agreement_share"] = ((agree["certificate_passes_run_completes"] +
@@ -295,6 +304,11 @@ def summary_markdown(summary: dict[str, Any], kind: str) -> str:
                       "", f"Completed runs whose y left the design domain after the warm-up (inside the emulation's "
                           f"stop tolerance): {m['completed_outside_domain']['certificate_passes']} where the "
                           f"certificate passes, {m['completed_outside_domain']['certificate_fails']} where it fails."]
+            r = m["completed_rms_e_i_mm"]
+            lines += ["", "| loop certificate | completed runs | median RMS e_i (mm) | largest RMS e_i (mm) |",
+                      "|---|---|---|---|"]
+            lines += [f"| {label} | {r[key]['n']} | {_g(r[key]['median'])} | {_g(r[key]['max'])} |"
+                      for label, key in (("passes", "certificate_passes"), ("fails", "certificate_fails"))]
         else:
             lines += ["", f"Designs failed: {m['designs_failed']}"]
             if m["best_by_rms_e_i"]:
