@@ -137,3 +137,29 @@ def test_the_search_stops_where_the_rig_loop_passes_but_another_check_fails():
     search, found = search_weight("x1", _Start(), evaluate)
     assert calls == [0.5, 2.0] and found is None and "rig-loop checks pass" in search.stop
     assert "operating point: headroom" in search.stop
+
+
+def test_an_auto_domain_searches_the_weight_on_its_final_design_only(monkeypatch):
+    """docs/design.md: the weight search (and the refinement) run on the final design of an auto
+    domain, not on the domain's trials -- also when design.search_grid_points equals
+    design.grid_points, so that the trials are on the final grid."""
+    from dea_ic_cli.design import synthesis
+
+    calls = []
+    real = synthesis.design_on_domain
+
+    def spy(ctx, domain_mm, grid_points, refine=False, t0=None, weight_search=False):
+        d = real(ctx, domain_mm, grid_points, refine=refine, t0=t0, weight_search=weight_search)
+        calls.append((tuple(domain_mm), weight_search, refine))
+        return d
+
+    monkeypatch.setattr(synthesis, "design_on_domain", spy)
+    data = yaml.safe_load((SPECS / "fig8b.yaml").read_text())
+    for k in ("y_min_mm", "y_max_mm"):
+        data["design"].pop(k)
+    data["design"].update(grid_points=8, search_grid_points=8, refine=True)
+    d = design_from_spec(parse_spec(yaml.safe_dump(data, sort_keys=False)))
+    assert d.domain is not None and len(d.domain.trials) == len(calls) > 2
+    moves = [t.move for t in d.domain.trials]
+    flagged = [m for m, (_, ws, rf) in zip(moves, calls, strict=True) if ws or rf]
+    assert flagged and set(flagged) <= {"final", "retreat"}, list(zip(moves, calls, strict=True))

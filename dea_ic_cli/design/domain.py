@@ -395,11 +395,13 @@ def _trial_row(d: Design, domain: tuple[float, float], move: str, n: int, second
                        float(d.norm_KW) if d.norm_KW is not None else float("nan"), float(seconds))
 
 
-def choose_domain(dp: DomainProblem, trial: Callable[[tuple[float, float], int], Design]
+def choose_domain(dp: DomainProblem, trial: Callable[[tuple[float, float], int, bool], Design]
                   ) -> tuple[DomainChoice, Design]:
     """Search the domain by the rule of the module docstring; returns (the record, the final design).
 
-    ``trial(domain, grid_points)`` designs and verifies on a domain.  The returned design is the
+    ``trial(domain, grid_points, final)`` designs and verifies on a domain; ``final`` is True for
+    the designs on ``dp.grid_points`` that may become the result (moves 'final' and 'retreat'),
+    False for the search's trials, also when ``dp.search_grid_points`` equals ``dp.grid_points``.  The returned design is the
     last one tried on ``dp.grid_points`` (designed unless no domain passed, in which case it is the
     failing design of the start domain and the record says so).
     """
@@ -415,7 +417,7 @@ def choose_domain(dp: DomainProblem, trial: Callable[[tuple[float, float], int],
 
     def run(domain, move, n):
         t1 = time.perf_counter()
-        d = trial(domain, n)
+        d = trial(domain, n, move in ("final", "retreat"))
         rows.append(_trial_row(d, domain, move, n, time.perf_counter() - t1))
         return d
 
@@ -432,7 +434,7 @@ def choose_domain(dp: DomainProblem, trial: Callable[[tuple[float, float], int],
     d = start_design = run(start, "start", n_s)
     if not d.designed:
         why = f"the start domain {start[0]:.3g}-{start[1]:.3g} mm fails: {rows[-1].binding}"
-        final = run(start, "final", dp.grid_points) if n_s != dp.grid_points else d
+        final = run(start, "final", dp.grid_points)  # also on the search grid: the final options apply
         if final.designed:  # the finer grid passes where the search grid did not
             return record(start, final, "not grown: " + why, "not grown: " + why), final
         return record(start, final, why, why), final

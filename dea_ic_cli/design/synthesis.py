@@ -501,8 +501,7 @@ def _design(loaded: LoadedSpec) -> Design:
                                 weight_search=d.weight_search)
     dp = domain_problem(ctx)
 
-    def trial(domain, n):
-        final = n == d.grid_points
+    def trial(domain, n, final):
         return design_on_domain(ctx, domain, n, refine=d.refine and final, weight_search=d.weight_search and final)
 
     choice, final = choose_domain(dp, trial)
