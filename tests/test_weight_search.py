@@ -163,3 +163,20 @@ def test_an_auto_domain_searches_the_weight_on_its_final_design_only(monkeypatch
     moves = [t.move for t in d.domain.trials]
     flagged = [m for m, (_, ws, rf) in zip(moves, calls, strict=True) if ws or rf]
     assert flagged and set(flagged) <= {"final", "retreat"}, list(zip(moves, calls, strict=True))
+
+
+def test_a_refined_robust_design_verifies_as_stored():
+    """design.refine on a robust design (here the box the weight search rescues): the refined
+    certificate is verified at design time with the robust conditions over the design plant
+    samples, as `dea-ic verify` re-runs them on the stored design, so a design reported as designed
+    is one whose stored certificate verifies."""
+    from dea_ic_cli.design.synthesis import reverify
+
+    data = yaml.safe_load(_box_text(True))
+    data["design"]["refine"] = True
+    loaded = parse_spec(yaml.safe_dump(data, sort_keys=False))
+    d = design_from_spec(loaded)
+    assert d.designed and d.design_samples is not None
+    assert any("design plant samples" in c.name for c in d.verification.checks)
+    again = reverify(loaded, d.certificate())
+    assert again.passed, [c.describe() for c in again.failures()]

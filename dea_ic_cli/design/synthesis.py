@@ -669,7 +669,10 @@ def _search_weight(setup: VerificationSetup, norm0: Normalisation, W: np.ndarray
 
 def refine_design(setup: VerificationSetup, cert: Certificate) -> Refinement:
     """Refine a verified LMI certificate on the BMI (19)-(20) (:func:`refine.refine_bmi`); every
-    iterate is checked by :func:`verify_design` with its own full-P certificate.
+    iterate is checked by :func:`verify_design` with its own full-P certificate, over the robust
+    design's plant samples too (``cert.design_samples``): the BMI is solved for the nominal plant
+    alone, and an iterate is kept only if (19) also holds at the plants the LMIs were imposed for,
+    which ``dea-ic verify`` checks again on the stored design.
 
     Parameters
     ----------
@@ -686,7 +689,7 @@ def refine_design(setup: VerificationSetup, cert: Certificate) -> Refinement:
         P1, P2, P12 = P[:m, :m], P[m:, m:], P[:m, m:]
         K = norm.gain_to_physical(norm.gain_from_solver(K_hat))
         c = Certificate(P1, P2, K_hat @ P1, K, float(gamma), cert.lam, cert.W, norm, cert.y_grid_mm, cert.y_dense_mm,
-                        P12=P12)  # (23): Y = K P1
+                        P12=P12, design_samples=cert.design_samples)  # (23): Y = K P1
         v = verify_design(setup, c)
         return v.passed, v
 
