@@ -92,7 +92,8 @@ class Design:
     norm_KW: float | None = field(metadata=declared("-", "actual ||K~ W||", "(28)"))
     lam: float = field(metadata=declared("- (N/N)", "L2-gain bound lambda of f -> z", "(24)"))
     W: np.ndarray = field(metadata=declared(
-        "-", "weight of the gain in normalised coordinates", "(27)", shape="(n_m, n_m)"))
+        "-", "weight of the gain in normalised coordinates that the certificate was solved with: the spec's "
+             "design.W, or W(s) when the weight search chose a scale", "(27)", shape="(n_m, n_m)"))
     P1: np.ndarray | None = field(metadata=declared(
         "- (solver coordinates)", "decision variable P1", "(22)", shape="(n_m, n_m)"))
     P2: np.ndarray | None = field(metadata=declared(
