@@ -292,3 +292,31 @@ def test_a_design_file_without_the_static_error_reads_as_written_by_other_code(t
     res = run_cli(["verify", str(f)], tmp_path)
     assert res.code == 6 and "Traceback" not in res.err, res.err
     assert "written by dea-ic 0.1.0+000000000000" in res.err and len(res.err.strip().splitlines()) == 1, res.err
+
+
+def test_panel_g_draws_the_static_error_on_a_scale_that_shows_it_against_its_limit():
+    """The static error (um) and its limit share panel g with the domain excess (down to -0.65 mm on
+    fig8a): the static error has its own axis, scaled to its limit, so that a value at, under or
+    over the limit can be read off; the legend names it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from dea_ic_cli.io.figures import FigureStyle, _operating_point_panels
+
+    v = _fig8a()[3].verification
+    lim = next(c.limit for c in v.checks if c.name.startswith("operating point: static error"))
+    fig, axs = plt.subplots(1, 3)
+    try:
+        _operating_point_panels(v, list(axs), dict(color="tab:purple", ls="--"), FigureStyle())
+        ax = axs[0]
+        assert float(np.min(v.op_domain_excess_mm)) < -10 * lim  # the excess alone sets a tenth-of-mm scale
+        err_axes = [a for a in fig.axes if any(ln.get_label().startswith("static error |e_i|") and len(ln.get_xdata())
+                                               for ln in a.get_lines())]
+        assert len(err_axes) == 1
+        lo, hi = err_axes[0].get_ylim()
+        assert lo <= 0.0 < lim < hi and hi - lo <= 3 * lim, (lo, hi, lim)  # a scale of the limit, not of the excess
+        assert any(lbl.startswith("static error |e_i|") for lbl in ax.get_legend_handles_labels()[1])
+    finally:
+        plt.close(fig)

@@ -629,16 +629,29 @@ def _operating_point_panels(v: Verification, axs, worst: dict, style: FigureStyl
     ax.axhline(0.0 if lim is None else lim, color="tab:red", lw=style.lw(1.2), ls="--", label="limit")
     if v.uncertain_op_worst is not None:
         ax.plot(ys, _finite(v.uncertain_op_worst[0]), label=L("worst plant sample", "worst sample"), **worst)
-    if v.op_static_error_mm is not None:  # absent from a file written before the static-error check
+    ax.set_ylabel(_label("excess", units_of(Verification, "op_domain_excess_mm")))
+    if v.op_static_error_mm is not None:  # absent without a force range
+        # tens of um against an excess of tenths of mm: its own axis (right), scaled to its limit;
+        # the legend entries are proxies on panel g's own axis
         err = dict(color="tab:orange", lw=style.lw(1.1))  # purple dashes are the worst plant sample's
-        ax.plot(ys, _finite(v.op_static_error_mm), label=L("static error |e_i| at rest, nominal", "static error"), **err)
-        lim_e = _check_limit(v, "operating point: static error")
-        if lim_e is not None:
-            ax.axhline(lim_e, ls="-.", label=L("static error limit", "its limit"), **err)
+        tw = ax.twinx()
+        lines = [(_finite(v.op_static_error_mm), "-", L("static error |e_i| at rest, nominal (right axis)",
+                                                          "static error (right)"))]
         if v.uncertain_op_worst is not None and len(v.uncertain_op_worst) > 2:
-            ax.plot(ys, _finite(v.uncertain_op_worst[2]), ls=":", label=L("static error, worst plant sample",
-                                                                          "its worst sample"), **err)
-    ax.set_ylabel(_label(L("excess; static error", "excess; error"), units_of(Verification, "op_domain_excess_mm")))
+            lines.append((_finite(v.uncertain_op_worst[2]), ":", L("static error, worst plant sample",
+                                                                   "its worst sample")))
+        for vals, ls, label in lines:
+            tw.plot(ys, vals, ls=ls, label=label, **err)
+            ax.plot([], [], ls=ls, label=label, **err)
+        lim_e = _check_limit(v, "operating point: static error")
+        top = [float(np.nanmax(vals)) for vals, _, _ in lines if np.isfinite(vals).any()]
+        if lim_e is not None:
+            tw.axhline(lim_e, ls="-.", **err)
+            ax.plot([], [], ls="-.", label=L("static error limit", "its limit"), **err)
+            top.append(2.0 * float(lim_e))
+        tw.set_ylim(0.0, max(top) * 1.05 if top and max(top) > 0 else 1.0)
+        tw.set_ylabel(_label(L("static error |e_i|", "|e_i|"), units_of(Verification, "op_static_error_mm")),
+                      color="tab:orange")
     ax = axs[1]
     ax.plot(ys, _finite(v.op_u_headroom), color="tab:blue", lw=lw, label=L("nominal plant", "nominal"))
     ax.axhline(0.0, color="tab:red", lw=style.lw(1.2), ls="--", label="limit")
