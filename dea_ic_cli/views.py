@@ -210,6 +210,18 @@ def settling_details(settling_times_s, indent: str) -> list[str]:
                          subsequent_indent=indent + "  ")
 
 
+def rest_line(static_e_i_mm: float | None) -> str:
+    """Where the run rests against the desired curve (``Metrics.static_e_i_mm``), for the summary."""
+    from .sim.metrics import REST_DELAY_S  # (numba: only where runs are shown)
+
+    if static_e_i_mm is None:
+        return "resting offset |e_i|: not stored (traces written by an older dea-ic)"
+    if not math.isfinite(static_e_i_mm):
+        return (f"resting offset |e_i|: no sample at rest (each within {REST_DELAY_S:g} s of a force step, or before "
+                "the warm-up)")
+    return f"resting offset |e_i| {static_e_i_mm * 1e3:.1f} um (mean line over the samples at rest)"
+
+
 def run_data(res) -> dict[str, Any]:
     """One experiment's simulate outcome: per mode the status, times and metrics."""
     runs = {}
@@ -242,6 +254,7 @@ def run_lines(res, verbose: bool = False) -> list[str]:
         lines.append(f"        RMS e_i {met.rms_e_i_mm * 1e3:.1f} um, peak {met.peak_e_i_mm * 1e3:.1f} um, stroke "
                      f"{met.stroke_mm:.3f} mm, {sensing}, saturated "
                      f"{met.saturation_share:.1%}, peak v {met.peak_v_kV:.3f} kV, in domain {met.in_domain}")
+        lines.append(f"        {rest_line(met.static_e_i_mm)}")
         st = settling_line(met.settling_times_s)
         if st:
             lines.append(f"        {st}")

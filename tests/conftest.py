@@ -75,7 +75,7 @@ def synthetic_runs(k_star_N_per_mm: float = 0.013, y0_star_mm: float = 2.9, rate
                                 settling_times_s=(0.2, float("nan")), settling_band_mm=0.05,
                                 sensing_rms_mm=float(np.sqrt(np.mean((y_hat - y) ** 2))),
                                 stroke_mm=float(np.ptp(y)), saturation_share=0.0, peak_v_kV=float(v_cmd.max()),
-                                in_domain=True, warmup_s=0.5)
+                                in_domain=True, warmup_s=0.5, static_e_i_mm=float(abs(np.mean(e))))
     return traces, metrics
 
 

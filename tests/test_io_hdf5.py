@@ -204,6 +204,22 @@ def test_a_traces_file_without_storage_compression_reads_as_gzip(traces_path, tm
     assert read_traces(old).storage_compression == "gzip"
 
 
+def test_a_traces_file_without_the_resting_offset_reads_it_as_not_stored(traces_path, tmp_path):
+    """Files written before Metrics.static_e_i_mm existed: it reads as None, shown as 'not stored'."""
+    from dea_ic_cli.views import rest_line
+
+    assert read_metrics(traces_path)["rig"].static_e_i_mm > 0  # stored by this code
+    old = tmp_path / "old.h5"
+    old.write_bytes(traces_path.read_bytes())
+    with h5py.File(old, "r+") as h5:
+        for mode in h5["metrics"]:
+            del h5["metrics"][mode].attrs["static_e_i_mm"]
+    assert read_metrics(old)["rig"].static_e_i_mm is None
+    tf = read_traces(old)
+    assert tf.metrics["rig"].static_e_i_mm is None and tf.metrics["ideal"].rms_e_i_mm > 0
+    assert "not stored" in rest_line(None)
+
+
 def test_failed_write_leaves_previous_file_and_no_temp(designed, design_path, monkeypatch):
     ls, d, ident = designed
     before = design_path.read_bytes()

@@ -126,6 +126,9 @@ def test_the_observer_operating_point_matches_the_emulation(C10, xi, f, observer
     last = tr.time_s > 2.0
     assert float(tr.signals["y"][last].mean()) == pytest.approx(float(ops.y_rig_mm[0]), abs=EMULATION_TOL_MM)
     assert float(tr.signals["u"][last].mean()) == pytest.approx(float(ops.u_rig_kV2[0]), rel=0.03)
+    # the emulation's resting offset (mean e_i_true after the warm-up) against the predicted static error: measured
+    # 2 um (nominal-like truth, 0.0 predicted), 113 / 115, 243 / 241 and (10 Hz observer) 207 / 196 um
+    assert res.metrics.static_e_i_mm == pytest.approx(float(static_error(ops, setup.profile)[0]), abs=EMULATION_TOL_MM)
 
 
 def test_plant_checks_catch_a_calibration_bias_that_the_frozen_points_miss():
@@ -258,6 +261,15 @@ def test_the_observer_offset_on_a_softer_membrane_fails_the_static_error_check()
     e_hand = y_hand - (profile.y0_star_mm - f / k_star)  # (11) at the true y
     assert e_hand == pytest.approx(v.uncertain_op_worst_by_sample[j, i], abs=ROOT_TOL_MM)
     assert 0.07 < y_hand - y_star < 0.09 and 0.085 < e_hand < 0.1  # 82 um off y*, e_i 92 um: 4.6x the limit
+    # the emulation on that plant at that force rests there too (its resting offset: 95 um against 92 um)
+    tl = parse_spec(override_text(loaded.text, {"simulation.duration_s": 3.0, "force.kind": "steps",
+                                                "force.points": [[0.0, f]]}), loaded.path)
+    ts = tl.spec
+    rs = build_setup(truth, profile, model_from_spec(loaded)[2], d.K_candidate, ts.v_max_kV, ts.force, ts.simulation,
+                     ts.sensing, ts.rig, "rig", d.y_domain_mm, model=plant)
+    res = run_in_memory(rs)[1]
+    assert res.status == "completed"
+    assert res.metrics.static_e_i_mm == pytest.approx(e_hand, abs=EMULATION_TOL_MM)
     # the limit is the spec's when given: 0.1 mm passes this offset
     loose = _fig9d_robust_observer(static_error_max_mm=0.1)
     setup = VerificationSetup.from_spec(loose.spec, plant, profile, model_from_spec(loose)[2], *grids(loose.spec),

@@ -160,6 +160,12 @@ def test_a_100_draw_montecarlo_of_a_shipped_spec(tmp_path):
     assert acc["certificate_passes"]["n"] == agree["certificate_passes_run_completes"]
     assert acc["certificate_fails"]["n"] == agree["certificate_fails_run_completes"]
     assert acc["certificate_passes"]["max"] <= acc["certificate_fails"]["max"]  # the static-error check fails the worst
+    rest = rig["certificate_vs_resting"]  # the emulation judged as the certificate judges: completed and at rest near y*
+    assert sum(rest.values()) == MC_N and rig["static_error_max_mm"] == 0.02
+    assert rest["certificate_passes_run_rests"] + rest["certificate_passes_run_does_not"] == \
+        agree["certificate_passes_run_completes"] + agree["certificate_passes_run_fails"]
+    assert rest["certificate_fails_run_rests"] <= agree["certificate_fails_run_completes"]
+    assert rig["quantiles"]["static_e_i_mm"]["n"] >= agree["certificate_passes_run_completes"]
     assert json.loads((folder / "summary.json").read_text())["modes"]["rig"]["outcomes"] == rig["outcomes"]
     assert (folder / "table.csv").read_text().count("\n") == MC_N + 1
     assert (folder / "figures" / "study_distributions.png").stat().st_size > 10_000

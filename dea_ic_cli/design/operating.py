@@ -104,6 +104,14 @@ and settles after a larger step only because that step's band (5 % of its desire
 force-noise floor) happens to be wider.  Whether the operating point is accurate should not hang
 on the size of the test signal's steps, so the limit is the floor every band shares."""
 
+def static_error_limit(spec) -> float:
+    """The limit of the static error for a spec (:class:`~dea_ic_cli.spec.Spec`): its
+    ``design.static_error_max_mm``, else ``STATIC_ERROR_MAX_MM`` (the certificate's and the
+    Monte-Carlo study's emulation verdict share it)."""
+    lim = spec.design.static_error_max_mm
+    return STATIC_ERROR_MAX_MM if lim is None else float(lim)
+
+
 OP_METRICS = ("op_domain_mm", "op_u_headroom", "op_static_error_mm")
 """Operating-point quantities of the certificate, per plant: the largest excess of the true
 equilibrium beyond the design domain (mm, <= ``OP_DOMAIN_TOL_MM`` required), the smallest headroom of the holding u

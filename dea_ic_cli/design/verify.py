@@ -62,7 +62,6 @@ from .norms import HINF_REL_TOL, hinf_norm, hinf_norm_batch  # noqa: F401  (hinf
 from .operating import (
     OP_DOMAIN_TOL_MM,
     OP_METRICS,
-    STATIC_ERROR_MAX_MM,
     U_NOISE_SIGMAS,
     OperatingPoints,
     believed_displacement,
@@ -70,6 +69,7 @@ from .operating import (
     force_points,
     operating_points,
     static_error,
+    static_error_limit,
     u_headroom,
 )
 
@@ -621,11 +621,10 @@ def operating_metrics(setup: VerificationSetup, truth: Plant, y_mm: np.ndarray,
     noise = np.nan_to_num(np.asarray(u_noise_rms_kV2, dtype=float), nan=0.0, posinf=0.0)
     y_at = np.where(np.isfinite(ops.y_rig_mm), ops.y_rig_mm, ops.y_star_mm)
     margin = np.interp(np.nan_to_num(y_at, nan=dom[0]), y_mm, noise) * U_NOISE_SIGMAS
-    lim = setup.spec.design.static_error_max_mm
     return OperatingResult(ops, margin, domain_excess(ops, dom),
                            u_headroom(ops, margin / U_NOISE_SIGMAS, st.u_min_kV2, st.u_max_kV2, st.v_max_kV,
                                       st.u_range_kV2),
-                           static_error(ops, setup.profile), STATIC_ERROR_MAX_MM if lim is None else float(lim))
+                           static_error(ops, setup.profile), static_error_limit(setup.spec))
 
 
 OP_LABELS = {"op_domain_mm": ("operating point: true equilibrium beyond the design domain (mm)", "<="),

@@ -38,6 +38,12 @@ SETTLING_SMOOTH_S = 0.05
 envelope of the transient, while the rig's e_i carries force-loop and load-cell noise (10-20 um RMS,
 a few Hz to 100 Hz).  50 ms is a quarter of the 0.2-0.3 s settling the paper reports."""
 
+REST_DELAY_S = 0.3
+"""A sample counts as *at rest* (for ``Metrics.static_e_i_mm``) from this long after the last step of
+f_ref on: the paper reports settling in 0.2-0.3 s.  On fig9d-robust's AM force (1 s holds), with the
+observer on the soft corner of its box, the resting line moves by under 1 um between 0.3 s and
+0.5 s; a step's transient left in would bias it by its area over the hold (tens of um)."""
+
 METRIC_SIGNALS = ("f_ref", "e_i_true", "y", "y_hat", "saturated", "v_cmd", "v_in")
 """The signals :meth:`MetricsAccumulator.update` reads."""
 
@@ -120,6 +126,56 @@ def _stats_pass(t, e, y, y_hat, sat, v_cmd, v_in, warmup_s, y_lo, y_hi, acc, pea
                     peak_v[0] = v
 
 
+# the resting line's running sums, over the samples at rest (x = f_ref - x0, x0 the first one's f_ref)
+_R_N, _R_X, _R_XX, _R_E, _R_XE, _R_XMIN, _R_XMAX, _R_X0 = range(8)
+
+
+def _new_rest() -> np.ndarray:
+    acc = np.zeros((2, 8))  # rows _ALL, _KEPT as for the running statistics
+    acc[:, _R_XMIN], acc[:, _R_XMAX], acc[:, _R_X0] = math.inf, -math.inf, math.nan
+    return acc
+
+
+@njit(cache=True)
+def _rest_pass(t, e, f, t_step, warmup_s, rest_delay_s, acc):
+    """Add the samples at rest to the resting line's sums ``acc`` (2, 8), in place, in sample order.
+
+    ``t_step`` (n,) is the time of the last step of f_ref at or before each sample (-inf: none yet);
+    a sample is at rest ``rest_delay_s`` or more after that step; row 1 takes those at or after
+    the warm-up, row 0 all of them (for a run that ends before the warm-up)."""
+    for i in range(t.shape[0]):
+        if not t[i] - t_step[i] >= rest_delay_s:
+            continue
+        for r in (0, 1):
+            if r == 1 and not t[i] >= warmup_s:
+                continue
+            if acc[r, 7] != acc[r, 7]:  # the first sample at rest: the origin of x (keeps the sums well conditioned)
+                acc[r, 7] = f[i]
+            x = f[i] - acc[r, 7]
+            acc[r, 0] += 1.0
+            acc[r, 1] += x
+            acc[r, 2] += x * x
+            acc[r, 3] += e[i]
+            acc[r, 4] += x * e[i]
+            if x < acc[r, 5]:
+                acc[r, 5] = x
+            if x > acc[r, 6]:
+                acc[r, 6] = x
+
+
+def resting_offset(acc: np.ndarray) -> float:
+    """Largest |e| of the least-squares line e = a + b x over the samples at rest (one row of the
+    sums), at the ends of their range of x (nan without a sample at rest); see :class:`MetricsAccumulator`."""
+    n = acc[_R_N]
+    if n == 0:
+        return math.nan
+    x_mean, e_mean = acc[_R_X] / n, acc[_R_E] / n
+    sxx = acc[_R_XX] - n * x_mean * x_mean  # centred sums
+    sxe = acc[_R_XE] - n * x_mean * e_mean
+    b = sxe / sxx if acc[_R_XMAX] > acc[_R_XMIN] and sxx > 0 else 0.0  # one force: the mean
+    return float(max(abs(e_mean + b * (acc[_R_XMIN] - x_mean)), abs(e_mean + b * (acc[_R_XMAX] - x_mean))))
+
+
 @njit(cache=True)
 def _trailing_mean_pass(e, ring, n_seen, n_avg, out):
     """Trailing mean of |e| over n_avg samples (fewer at the start of the run), in place into ``out``.
@@ -158,6 +214,17 @@ class MetricsAccumulator:
     sigma_f / k*) and stays in it until the next step; nan if it is still outside at the step's
     last sample, 0 if never outside.  The trailing mean is the difference of a running cumulative
     sum (carried over chunks, summed in sample order) over the window, divided by its length.
+
+    Resting offset ``static_e_i_mm``: the samples *at rest* are those at or after the warm-up (all
+    samples if none is later, as above) and at least ``REST_DELAY_S`` after the last step of f_ref
+    (every such sample for a force without steps); over
+    them, the least-squares line e_i_true = a + b f_ref, and the largest |a + b f| at the two ends of
+    their range of f_ref (for one force level: |mean e_i_true|).  This is the emulated counterpart of
+    the certificate's static error (``design.operating.static_error``: |e_i| at the true
+    equilibrium, worst over the force range): the mean removes the noise, the line keeps the
+    error's drift with the force (calibration bias grows with y), and leaving out the transients
+    after a step keeps their area out.  A moving force adds its tracking lag (on fig8a's 0.1 Hz
+    sine about 10 um over a rising half period, cancelling over whole periods).
     All sums run in sample order, so the result does not depend on how the samples are chunked.
     """
 
@@ -174,6 +241,8 @@ class MetricsAccumulator:
         self._step: tuple[int, float, float] | None = None  # open step: (index, time, band)
         self._last_out = -1  # last index with the trailing mean outside the band since the open step
         self._t_after_out: float | None = None  # time of the sample after _last_out (None: not seen yet)
+        self._rest = _new_rest()
+        self._t_step = -math.inf  # time of the last step of f_ref seen (any time, warm-up included)
 
     def update(self, time_s: np.ndarray, columns: dict[str, np.ndarray]) -> None:
         """Add the next samples (in order) of the signals :data:`METRIC_SIGNALS`."""
@@ -183,7 +252,7 @@ class MetricsAccumulator:
             return
         s = self.setup
         e = np.ascontiguousarray(columns["e_i_true"], dtype=float)
-        f = np.asarray(columns["f_ref"], dtype=float)
+        f = np.ascontiguousarray(columns["f_ref"], dtype=float)
         _stats_pass(t, e, np.ascontiguousarray(columns["y"], dtype=float),
                     np.ascontiguousarray(columns["y_hat"], dtype=float),
                     np.ascontiguousarray(columns["saturated"], dtype=float),
@@ -200,9 +269,15 @@ class MetricsAccumulator:
             self._t_after_out = float(t[0])
         f_prev = np.concatenate([[self._f_last], f[:-1]])
         jump = np.abs(f - f_prev)
-        starts = np.nonzero((jump > s.step_threshold_N) & keep)[0]
+        is_step = jump > s.step_threshold_N
         if n0 == 0:
-            starts = starts[starts > 0]  # the first sample has no predecessor
+            is_step[0] = False  # the first sample has no predecessor
+        starts = np.nonzero(is_step & keep)[0]
+        # -- resting line: samples after the warm-up and REST_DELAY_S after the last step (any step)
+        t_step = np.maximum.accumulate(np.where(is_step, t, -math.inf))
+        np.maximum(t_step, self._t_step, out=t_step)
+        self._t_step = float(t_step[-1])
+        _rest_pass(t, e, f, t_step, float(s.warmup_s), REST_DELAY_S, self._rest)
         bounds = list(starts) + [m]
         self._scan(e_s, t, 0, bounds[0], n0)
         for j, i0 in enumerate(starts):
@@ -261,4 +336,5 @@ class MetricsAccumulator:
         return Metrics(rms_e_i_mm=math.sqrt(st[_SUM_E2] / n), peak_e_i_mm=float(st[_PEAK_E]),
                        settling_times_s=settle, settling_band_mm=band, sensing_rms_mm=math.sqrt(st[_SUM_S2] / n),
                        stroke_mm=float(st[_Y_MAX] - st[_Y_MIN]), saturation_share=float(st[_N_SAT] / n),
-                       peak_v_kV=float(self._peak_v[0]), in_domain=bool(st[_IN_DOM] > 0.5), warmup_s=float(s.warmup_s))
+                       peak_v_kV=float(self._peak_v[0]), in_domain=bool(st[_IN_DOM] > 0.5), warmup_s=float(s.warmup_s),
+                       static_e_i_mm=resting_offset(self._rest[_KEPT] if self._acc[_KEPT, _N] > 0 else self._rest[_ALL]))

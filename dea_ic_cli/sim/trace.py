@@ -106,6 +106,11 @@ class Metrics:
         "kV", "largest commanded voltage over the whole run (never above v_max)"))
     in_domain: bool = field(metadata=declared("-", "y stayed inside the design domain after warm-up"))
     warmup_s: float = field(metadata=declared("s", "samples before this time are left out of the metrics"))
+    static_e_i_mm: float | None = field(default=None, metadata=declared(
+        "mm", "resting offset: largest |e_i| of the least-squares line of the interaction error against f_ref over "
+        "the samples at rest (after the warm-up, at least REST_DELAY_S = 0.3 s after the last force step), at the ends "
+        "of their force range -- the emulated counterpart of the certificate's static error; nan without a sample at "
+        "rest; absent (None) in files written before it was stored", "(11)"))
 
 
 @runtime_checkable

@@ -126,6 +126,7 @@ def plan_montecarlo(target: str | None, out: Path, vary: list[str], n: int, seed
 def _plan_montecarlo(exp, out, vary, n, seeds, seed, run_modes, duration_s, study, store_traces, certificate,
                      on_note=None) -> Plan:
     """:func:`plan_montecarlo` with the experiment's lock held (it may design, and reads design.h5)."""
+    from ..design.operating import static_error_limit
     from ..identity import check_design_for_spec, spec_identity
     from ..io.hdf5 import read_design
     from ..pipeline import design_step, raise_for_design_status, spec_for
@@ -186,8 +187,9 @@ def _plan_montecarlo(exp, out, vary, n, seeds, seed, run_modes, duration_s, stud
     info = dict(kind="montecarlo", spec_name=loaded.name, spec=spec_path or "(text stored in design.h5)",
                 design=str(exp.design_path), design_sha256=df.design_sha256, code_version=version,
                 distributions=[x.describe() for x in dists], vary=list(vary), n=n, seeds=seeds, seed=seed,
-                modes=list(run_modes), duration_s=dur, warmup_s=warm, certificate=certificate, samples=len(keys),
-                keys=keys, command="dea-ic montecarlo")
+                modes=list(run_modes), duration_s=dur, warmup_s=warm, certificate=certificate,
+                static_error_max_mm=static_error_limit(loaded.spec), samples=len(keys), keys=keys,
+                command="dea-ic montecarlo")
     return Plan("montecarlo", folder, params, tasks, info, store_traces, pre_failed)
 
 

@@ -10,7 +10,10 @@ Parquet (pyarrow) and CSV; the summary (Markdown and JSON) is computed from the 
   of the 0/1 failure indicator with the parameter) and the rank (Spearman) correlation; the one with
   the largest |point-biserial| is named;
 - Monte-Carlo: the agreement of the loop certificate with the emulation (certificate passes / fails
-  x run completed / failed).
+  x run completed / failed), and with the emulation judged as the certificate judges: completed *and*
+  resting within the static-error limit (``static_error_max_mm`` of the study: the spec's
+  ``design.static_error_max_mm`` or the certificate's default) of the desired curve, by the run's
+  resting offset ``static_e_i_mm``.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ WILSON_Z = 1.959963984540054
 
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 
-SUMMARY_METRICS = ("rms_e_i_mm", "peak_e_i_mm", "settling_max_s", "sensing_rms_mm", "stroke_mm",
+SUMMARY_METRICS = ("rms_e_i_mm", "peak_e_i_mm", "static_e_i_mm", "settling_max_s", "sensing_rms_mm", "stroke_mm",
                    "saturation_share", "peak_v_kV")
 """Metrics summarised by quantiles and drawn (the rest of METRIC_COLUMNS are counts and times)."""
 
@@ -243,6 +246,8 @@ def summarise(cols: dict[str, list], params: list[str], kind: str, study: dict[s
             judged = n - agree["certificate_not_evaluated"]
             m["certificate_agreement_share"] = ((agree["certificate_passes_run_completes"] +
                                                  agree["certificate_fails_run_fails"]) / judged) if judged else math.nan
+            m.update(resting_verdict(cert, run_ok, np.array(cols["static_e_i_mm"], dtype=float)[sel],
+                                     static_error_limit_of(study)))
         else:
             rms = np.array(cols["rms_e_i_mm"], dtype=float)
             idx = [i for i in np.flatnonzero(sel) if outcome[i] == "completed" and math.isfinite(rms[i])]
@@ -251,6 +256,58 @@ def summarise(cols: dict[str, list], params: list[str], kind: str, study: dict[s
             m["designs_failed"] = int((np.array(cols["design_status"], dtype=object)[sel] != "designed").sum())
         out["modes"][mode] = m
     return out
+
+
+def static_error_limit_of(study: dict[str, Any]) -> float:
+    """The study's static-error limit (mm); the certificate's default for a study that did not record one."""
+    from ..design.operating import STATIC_ERROR_MAX_MM
+
+    lim = study.get("static_error_max_mm")
+    return STATIC_ERROR_MAX_MM if lim is None else float(lim)
+
+
+def resting_verdict(cert: np.ndarray, run_ok: np.ndarray, static_e_i_mm: np.ndarray, limit_mm: float) -> dict[str, Any]:
+    """The certificate against the emulation judged as the certificate judges it.
+
+    Parameters
+    ----------
+    cert : (n,) object
+        The per-run certificate verdict: True, False or None (not evaluated).
+    run_ok : (n,) bool
+        The run completed (no failure outcome).
+    static_e_i_mm : (n,) float
+        The run's resting offset (``Metrics.static_e_i_mm``; nan where it has none).
+    limit_mm : float
+        The static-error limit.
+
+    Returns
+    -------
+    dict
+        ``static_error_max_mm``; ``certificate_vs_resting`` (certificate passes / fails x run
+        completed resting within the limit / not, and the runs without a certificate);
+        ``completed_without_resting_offset`` (completed runs whose offset is nan: counted as not
+        resting within); ``certificate_resting_agreement_share``; ``completed_static_e_i_mm`` (n,
+        median and largest resting offset of the completed runs by verdict).
+    """
+    rests = run_ok & (static_e_i_mm <= limit_mm)  # nan compares False
+    passes = np.array([c is True for c in cert], dtype=bool)
+    fails = np.array([c is False for c in cert], dtype=bool)
+    table = {"certificate_passes_run_rests": int((passes & rests).sum()),
+             "certificate_passes_run_does_not": int((passes & ~rests).sum()),
+             "certificate_fails_run_rests": int((fails & rests).sum()),
+             "certificate_fails_run_does_not": int((fails & ~rests).sum()),
+             "certificate_not_evaluated": int((~passes & ~fails).sum())}
+    judged = int((passes | fails).sum())
+    share = (table["certificate_passes_run_rests"] + table["certificate_fails_run_does_not"]) / judged if judged \
+        else math.nan
+    by = {}
+    for key, verdict in (("certificate_passes", passes), ("certificate_fails", fails)):
+        v = static_e_i_mm[run_ok & verdict & np.isfinite(static_e_i_mm)]
+        by[key] = {"n": int(v.size), "median": float(np.median(v)) if v.size else math.nan,
+                   "max": float(v.max()) if v.size else math.nan}
+    return {"static_error_max_mm": float(limit_mm), "certificate_vs_resting": table,
+            "completed_without_resting_offset": int((run_ok & ~np.isfinite(static_e_i_mm)).sum()),
+            "certificate_resting_agreement_share": share, "completed_static_e_i_mm": by}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -309,6 +366,7 @@ def summary_markdown(summary: dict[str, Any], kind: str) -> str:
                       "|---|---|---|---|"]
             lines += [f"| {label} | {r[key]['n']} | {_g(r[key]['median'])} | {_g(r[key]['max'])} |"
                       for label, key in (("passes", "certificate_passes"), ("fails", "certificate_fails"))]
+            lines += _resting_markdown(m)
         else:
             lines += ["", f"Designs failed: {m['designs_failed']}"]
             if m["best_by_rms_e_i"]:
@@ -316,6 +374,27 @@ def summary_markdown(summary: dict[str, Any], kind: str) -> str:
                 lines += [f"- {', '.join(f'{k} = {_g(v)}' for k, v in b.items())}" for b in m["best_by_rms_e_i"]]
         lines.append("")
     return "\n".join(lines)
+
+
+def _resting_markdown(m: dict[str, Any]) -> list[str]:
+    """The certificate against "completed and resting within the limit" (see :func:`resting_verdict`)."""
+    a, lim = m["certificate_vs_resting"], m["static_error_max_mm"]
+    r = m["completed_static_e_i_mm"]
+    lines = ["", f"Judged as the certificate judges (its static-error check): a run succeeds when it completed and "
+                 f"rests within {_g(lim * 1e3, '.3g')} um of the desired curve (resting offset static_e_i_mm, the "
+                 f"mean line of e_i over the samples at rest, at most {_g(lim, '.3g')} mm).", "",
+             "| loop certificate | completed, resting within the limit | failed, or resting farther |", "|---|---|---|",
+             f"| passes | {a['certificate_passes_run_rests']} | {a['certificate_passes_run_does_not']} |",
+             f"| fails | {a['certificate_fails_run_rests']} | {a['certificate_fails_run_does_not']} |",
+             "", f"Certificate and emulation agree on {_g(m['certificate_resting_agreement_share'], '.1%')} of the runs "
+                 f"judged this way ({a['certificate_not_evaluated']} without a certificate; "
+                 f"{m['completed_without_resting_offset']} completed runs without a resting offset count as "
+                 f"resting farther).",
+             "", "| loop certificate | completed runs | median resting offset (mm) | largest resting offset (mm) |",
+             "|---|---|---|---|"]
+    lines += [f"| {label} | {r[key]['n']} | {_g(r[key]['median'])} | {_g(r[key]['max'])} |"
+              for label, key in (("passes", "certificate_passes"), ("fails", "certificate_fails"))]
+    return lines
 
 
 def write_summary(summary: dict[str, Any], kind: str, root: Path) -> tuple[Path, Path]:

@@ -33,7 +33,7 @@ OUTCOMES = ("completed", "left_domain", "diverged", "saturated", "design_failed"
 limit for more than ``pipeline.SATURATION_WARN_SHARE`` of its samples after warm-up,
 'design_failed' (sweep: the point has no designed K) and 'error' (the sample could not run)."""
 
-METRIC_COLUMNS = ("rms_e_i_mm", "peak_e_i_mm", "settling_max_s", "unsettled_steps", "steps", "sensing_rms_mm",
+METRIC_COLUMNS = ("rms_e_i_mm", "peak_e_i_mm", "static_e_i_mm", "settling_max_s", "unsettled_steps", "steps", "sensing_rms_mm",
                   "stroke_mm", "saturation_share", "peak_v_kV", "in_domain", "t_end_s", "wall_s")
 """Per-run metrics of the table (:class:`~dea_ic_cli.sim.trace.Metrics` flattened: the worst settling
 time over the force steps, inf if one never settled; how many never settled; simulated and wall time)."""
@@ -142,6 +142,7 @@ def run_row(mode: str, res) -> dict[str, Any]:
         outcome = "saturated"
         reason = f"u at a voltage limit during {m.saturation_share:.0%} of the run after warm-up"
     return dict(mode=mode, outcome=outcome, reason=reason, rms_e_i_mm=m.rms_e_i_mm, peak_e_i_mm=m.peak_e_i_mm,
+                static_e_i_mm=math.nan if m.static_e_i_mm is None else m.static_e_i_mm,
                 settling_max_s=math.inf if never else (max(st) if st else math.nan), unsettled_steps=never,
                 steps=len(st), sensing_rms_mm=m.sensing_rms_mm, stroke_mm=m.stroke_mm,
                 saturation_share=m.saturation_share, peak_v_kV=m.peak_v_kV, in_domain=bool(m.in_domain),
