@@ -624,6 +624,13 @@ def _run_study(out: Output, plan, scheduler: str | None, workers: int | None) ->
             if o is not None:
                 out.line(f"        completed but left the design domain after the warm-up: {o['certificate_passes']} "
                          f"where the certificate passes, {o['certificate_fails']} where it fails")
+            r = m.get("certificate_vs_resting")
+            if r is not None:
+                out.line(f"        completed and resting within {m['static_error_max_mm'] * 1e3:.3g} um of y*: certificate "
+                         f"passes {r['certificate_passes_run_rests']} yes, {r['certificate_passes_run_does_not']} no; "
+                         f"fails {r['certificate_fails_run_rests']} yes, {r['certificate_fails_run_does_not']} no "
+                         f"(agreement {m['certificate_resting_agreement_share']:.1%}, against "
+                         f"{m['certificate_agreement_share']:.1%} on 'completed')")
     out.lines(f"  {out.path(p)}" for p in res.paths)
     if res.errors:
         raise StudyFailed(f"{res.errors} run(s) could not run (outcome 'error'; reasons in "
