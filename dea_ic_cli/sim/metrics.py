@@ -137,14 +137,17 @@ def _new_rest() -> np.ndarray:
 
 
 @njit(cache=True)
-def _rest_pass(t, e, f, t_step, warmup_s, rest_delay_s, acc):
+def _rest_pass(t, e, f, is_step, warmup_s, rest_delay_s, acc, t_step):
     """Add the samples at rest to the resting line's sums ``acc`` (2, 8), in place, in sample order.
 
-    ``t_step`` (n,) is the time of the last step of f_ref at or before each sample (-inf: none yet);
-    a sample is at rest ``rest_delay_s`` or more after that step; row 1 takes those at or after
-    the warm-up, row 0 all of them (for a run that ends before the warm-up)."""
+    ``is_step`` (n,) marks the samples at which f_ref steps; ``t_step`` (1,) carries the time of the
+    last step seen (-inf: none yet) across calls.  A sample is at rest ``rest_delay_s`` or more
+    after the last step at or before it; row 1 takes those at or after the warm-up, row 0 all of
+    them (for a run that ends before the warm-up)."""
     for i in range(t.shape[0]):
-        if not t[i] - t_step[i] >= rest_delay_s:
+        if is_step[i]:
+            t_step[0] = t[i]
+        if not t[i] - t_step[0] >= rest_delay_s:
             continue
         for r in (0, 1):
             if r == 1 and not t[i] >= warmup_s:
@@ -242,7 +245,7 @@ class MetricsAccumulator:
         self._last_out = -1  # last index with the trailing mean outside the band since the open step
         self._t_after_out: float | None = None  # time of the sample after _last_out (None: not seen yet)
         self._rest = _new_rest()
-        self._t_step = -math.inf  # time of the last step of f_ref seen (any time, warm-up included)
+        self._t_step = np.full(1, -math.inf)  # time of the last step of f_ref seen (any time, warm-up included)
 
     def update(self, time_s: np.ndarray, columns: dict[str, np.ndarray]) -> None:
         """Add the next samples (in order) of the signals :data:`METRIC_SIGNALS`."""
@@ -274,10 +277,7 @@ class MetricsAccumulator:
             is_step[0] = False  # the first sample has no predecessor
         starts = np.nonzero(is_step & keep)[0]
         # -- resting line: samples after the warm-up and REST_DELAY_S after the last step (any step)
-        t_step = np.maximum.accumulate(np.where(is_step, t, -math.inf))
-        np.maximum(t_step, self._t_step, out=t_step)
-        self._t_step = float(t_step[-1])
-        _rest_pass(t, e, f, t_step, float(s.warmup_s), REST_DELAY_S, self._rest)
+        _rest_pass(t, e, f, is_step, float(s.warmup_s), REST_DELAY_S, self._rest, self._t_step)
         bounds = list(starts) + [m]
         self._scan(e_s, t, 0, bounds[0], n0)
         for j, i0 in enumerate(starts):
