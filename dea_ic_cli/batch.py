@@ -46,7 +46,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 COLUMNS = ("spec", "design", "gamma", "worst_lmi_margin", "rms_e_i_ideal_mm", "rms_e_i_rig_mm",
-           "settling_rig_s", "unsettled_rig", "sensing_rms_mm", "peak_v_kV", "steps", "wall_s", "warnings", "error")
+           "settling_rig_s", "unsettled_rig", "rest_offset_rig_mm", "sensing_rms_mm", "peak_v_kV", "steps", "wall_s",
+           "warnings", "error")
 
 WORKER_GRACE_S = 5.0
 """After SIGTERM, how long a worker may take to remove its temporary file and exit before it is
@@ -72,6 +73,8 @@ class Row:
     rms_e_i_rig_mm: float = math.nan
     settling_rig_s: float = math.nan
     unsettled_rig: str = ""
+    rest_offset_rig_mm: float = math.nan
+    """The rig run's resting offset (Metrics.static_e_i_mm): how far it rests off the desired curve."""
     sensing_rms_mm: float = math.nan
     peak_v_kV: float = math.nan
     steps: str = ""
@@ -187,6 +190,7 @@ def _fill_metrics(row: Row, metrics: dict[str, Metrics]) -> None:
         never = sum(1 for s in st if not math.isfinite(s))
         row.settling_rig_s = math.inf if never else (max(st) if st else math.nan)
         row.unsettled_rig = f"{never}/{len(st)}" if st else ""
+        row.rest_offset_rig_mm = math.nan if rig.static_e_i_mm is None else rig.static_e_i_mm  # None: not stored
     row.warnings = "; ".join(f"{mode}: {w}" for mode, m in metrics.items()
                              for w in run_warnings(m.saturation_share, m.settling_times_s, short=True))
 

@@ -117,14 +117,14 @@ def test_summary_shows_steps_that_never_settled_and_saturated_runs():
     from dea_ic_cli.batch import Row, _fill_metrics, summary_csv, summary_markdown
 
     rig = SimpleNamespace(rms_e_i_mm=0.1, sensing_rms_mm=0.01, peak_v_kV=2.4, saturation_share=0.2,
-                          settling_times_s=(0.12, math.nan, 0.2))
+                          settling_times_s=(0.12, math.nan, 0.2), static_e_i_mm=0.031)
     ideal = SimpleNamespace(rms_e_i_mm=0.05, saturation_share=0.0, settling_times_s=(0.1, 0.1))
     row = Row(spec="sat")
     _fill_metrics(row, {"ideal": ideal, "rig": rig})
-    assert row.settling_rig_s == math.inf and row.unsettled_rig == "1/3"
+    assert row.settling_rig_s == math.inf and row.unsettled_rig == "1/3" and row.rest_offset_rig_mm == 0.031
     assert row.warnings == "rig: 1/3 steps never settled; rig: saturated 20%"
     md = summary_markdown([row])
-    assert "| never | 1/3 |" in md and "rig: saturated 20%" in md
+    assert "| never | 1/3 | 0.031 |" in md and "rig: saturated 20%" in md
     rows = list(csv.DictReader(io.StringIO(summary_csv([row]))))
     assert rows[0]["settling_rig_s"] == "inf" and float(rows[0]["settling_rig_s"]) == math.inf
     # every step settled: the worst one, no warning
@@ -132,3 +132,7 @@ def test_summary_shows_steps_that_never_settled_and_saturated_runs():
     row = Row(spec="ok")
     _fill_metrics(row, {"rig": rig})
     assert (row.settling_rig_s, row.unsettled_rig, row.warnings) == (0.3, "0/2", "")
+    rig.static_e_i_mm = None  # a traces.h5 written before the resting offset was stored
+    row = Row(spec="old")
+    _fill_metrics(row, {"rig": rig})
+    assert math.isnan(row.rest_offset_rig_mm)

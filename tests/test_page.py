@@ -55,7 +55,8 @@ def page(designed, tmp_path_factory):
     (out / "summary.md").write_text("| spec |\n")
     (out / "summary.csv").write_text("spec\n")
     rows = [Row(spec="lin", design="designed", gamma=6.0, worst_lmi_margin=0.014, rms_e_i_ideal_mm=0.012,
-                rms_e_i_rig_mm=0.038, settling_rig_s=math.inf, unsettled_rig="1/3", sensing_rms_mm=0.008,
+                rms_e_i_rig_mm=0.038, settling_rig_s=math.inf, unsettled_rig="1/3", rest_offset_rig_mm=0.0031,
+                sensing_rms_mm=0.008,
                 peak_v_kV=2.2, steps="design+simulate+report", wall_s=3.0,
                 warnings="rig: 1/3 steps never settled; rig: saturated 20%"),
             Row(spec="broken", steps="up to date", error="[exit 2] specs/broken.yaml: profile.kind: 'spring' is not "

@@ -96,7 +96,8 @@ def _marks(row) -> str:
 
 def _summary_table(rows) -> str:
     head = ("spec", "status", "design", "gamma", "LMI margin", "RMS e_i ideal [µm]", "RMS e_i rig [µm]",
-            "worst settling rig [s]", "marks", "sensing RMS [µm]", "peak v [kV]", "steps", "wall [s]", "error")
+            "worst settling rig [s]", "marks",
+            "resting offset rig [µm]", "sensing RMS [µm]", "peak v [kV]", "steps", "wall [s]", "error")
     out = ["<table>", "<tr>" + "".join(f"<th>{_e(h)}</th>" for h in head) + "</tr>"]
     for r in rows:
         cls = "fail" if r.failed else "ok"
@@ -105,7 +106,8 @@ def _summary_table(rows) -> str:
                  f'<td class="text">{_e(r.design)}</td>', f"<td>{_num(r.gamma)}</td>",
                  f"<td>{_num(r.worst_lmi_margin, 3)}</td>", f"<td>{_num(r.rms_e_i_ideal_mm, 3, 1e3)}</td>",
                  f"<td>{_num(r.rms_e_i_rig_mm, 3, 1e3)}</td>", f"<td>{_num(r.settling_rig_s, 3)}</td>",
-                 f'<td class="text">{_marks(r)}</td>', f"<td>{_num(r.sensing_rms_mm, 3, 1e3)}</td>",
+                 f'<td class="text">{_marks(r)}</td>', f"<td>{_num(r.rest_offset_rig_mm, 3, 1e3)}</td>",
+                 f"<td>{_num(r.sensing_rms_mm, 3, 1e3)}</td>",
                  f"<td>{_num(r.peak_v_kV, 4)}</td>", f'<td class="text">{_e(r.steps)}</td>',
                  f"<td>{r.wall_s:.1f}</td>", f'<td class="text">{_e(r.error)}</td>']
         out.append(f'<tr class="{cls}">' + "".join(cells) + "</tr>")
