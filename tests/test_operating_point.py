@@ -244,6 +244,7 @@ def test_the_observer_offset_on_a_softer_membrane_fails_the_static_error_check()
     failed = [c.name for c in v.failures()]
     assert failed == ["operating point: static error |e_i| of the rig loop at rest (mm), worst of 4 plant samples"]
     assert "sensing.velocity_estimator: derivative" in d.advice
+    assert "the robust design (the LMIs at 4 design plant samples besides the nominal plant)" in d.advice
     nominal = next(c for c in v.checks if c.name == "operating point: static error |e_i| of the rig loop at rest (mm)")
     assert nominal.passed and nominal.value < ROOT_TOL_MM
     assert nominal.limit == STATIC_ERROR_MAX_MM == SETTLING_BAND_FLOOR_MM  # the emulation's band floor
@@ -332,3 +333,15 @@ def test_panel_g_draws_the_static_error_on_a_scale_that_shows_it_against_its_lim
         assert any(lbl.startswith("static error |e_i|") for lbl in ax.get_legend_handles_labels()[1])
     finally:
         plt.close(fig)
+
+
+def test_a_nominal_design_that_fails_over_the_box_is_advised_to_design_over_it():
+    """The same failure with ``uncertainty.design: nominal``: the advice names the nominal design as
+    what does not carry the worst-case plant and suggests the robust synthesis (a robust design's
+    advice names its design plant samples instead, test above)."""
+    data = yaml.safe_load(_fig9d_robust_observer().text)
+    data["uncertainty"]["design"] = "nominal"
+    d = design_from_spec(parse_spec(yaml.safe_dump(data)))
+    assert d.status == "verification_failed"
+    assert "the design for the nominal plant does not carry it" in d.advice
+    assert "design over the box (uncertainty.design: robust)" in d.advice

@@ -848,8 +848,14 @@ def advice_for(ver: Verification, setup: VerificationSetup) -> str:
             want("use sensing.velocity_estimator: derivative (unit static gain: no observer offset)")
         want("if the experiment tolerates the offset, raise design.static_error_max_mm")
     if any("worst of" in n for n in names) and ver.worst_sample is not None and setup.samples is not None:
+        if setup.design_samples is None:
+            carrier = "the design for the nominal plant does not carry it"
+            want("design over the box (uncertainty.design: robust)")
+        else:
+            carrier = (f"the robust design (the LMIs at {setup.design_samples.values.shape[0]} design plant samples "
+                       f"besides the nominal plant) does not carry it either")
         reasons.append(f"worst-case plant: sample {ver.worst_sample} ({setup.samples.describe(ver.worst_sample)}); "
-                       f"the design for the nominal plant does not carry it")
+                       f"{carrier}")
         want("narrow the uncertainty ranges or the design domain")
     head = "verification failed: " + "; ".join(_fmt_check(c) for c in fails)
     why = (". Binding: " + reasons[0] + (". Also: " + "; ".join(reasons[1:]) if len(reasons) > 1 else "")) \
