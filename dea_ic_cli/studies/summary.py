@@ -236,12 +236,8 @@ def summarise(cols: dict[str, list], params: list[str], kind: str, study: dict[s
             # how well the completed runs track the profile, by verdict: a run can complete (stay in the
             # domain, unsaturated) and still rest off the desired curve, which the certificate's static-error
             # check judges and the outcome does not
-            rms = np.array(cols["rms_e_i_mm"], dtype=float)[sel]
-            m["completed_rms_e_i_mm"] = {}
-            for key, verdict in (("certificate_passes", True), ("certificate_fails", False)):
-                v = rms[run_ok & np.array([c is verdict for c in cert], dtype=bool) & np.isfinite(rms)]
-                m["completed_rms_e_i_mm"][key] = {"n": int(v.size), "median": float(np.median(v)) if v.size else math.nan,
-                                                  "max": float(v.max()) if v.size else math.nan}
+            m["completed_rms_e_i_mm"] = completed_by_verdict(np.array(cols["rms_e_i_mm"], dtype=float)[sel], cert,
+                                                             run_ok)
             agree = m["certificate_vs_emulation"]
             judged = n - agree["certificate_not_evaluated"]
             m["certificate_agreement_share"] = ((agree["certificate_passes_run_completes"] +
@@ -264,6 +260,17 @@ def static_error_limit_of(study: dict[str, Any]) -> float:
 
     lim = study.get("static_error_max_mm")
     return STATIC_ERROR_MAX_MM if lim is None else float(lim)
+
+
+def completed_by_verdict(values: np.ndarray, cert: np.ndarray, run_ok: np.ndarray) -> dict[str, dict[str, Any]]:
+    """n, median and largest of a per-run metric over the completed runs (finite values only), for the
+    runs whose certificate passes and for those whose certificate fails."""
+    out = {}
+    for key, verdict in (("certificate_passes", True), ("certificate_fails", False)):
+        v = values[run_ok & np.array([c is verdict for c in cert], dtype=bool) & np.isfinite(values)]
+        out[key] = {"n": int(v.size), "median": float(np.median(v)) if v.size else math.nan,
+                    "max": float(v.max()) if v.size else math.nan}
+    return out
 
 
 def resting_verdict(cert: np.ndarray, run_ok: np.ndarray, static_e_i_mm: np.ndarray, limit_mm: float) -> dict[str, Any]:
@@ -300,14 +307,10 @@ def resting_verdict(cert: np.ndarray, run_ok: np.ndarray, static_e_i_mm: np.ndar
     judged = int((passes | fails).sum())
     share = (table["certificate_passes_run_rests"] + table["certificate_fails_run_does_not"]) / judged if judged \
         else math.nan
-    by = {}
-    for key, verdict in (("certificate_passes", passes), ("certificate_fails", fails)):
-        v = static_e_i_mm[run_ok & verdict & np.isfinite(static_e_i_mm)]
-        by[key] = {"n": int(v.size), "median": float(np.median(v)) if v.size else math.nan,
-                   "max": float(v.max()) if v.size else math.nan}
     return {"static_error_max_mm": float(limit_mm), "certificate_vs_resting": table,
             "completed_without_resting_offset": int((run_ok & ~np.isfinite(static_e_i_mm)).sum()),
-            "certificate_resting_agreement_share": share, "completed_static_e_i_mm": by}
+            "certificate_resting_agreement_share": share,
+            "completed_static_e_i_mm": completed_by_verdict(static_e_i_mm, cert, run_ok)}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -361,11 +364,7 @@ def summary_markdown(summary: dict[str, Any], kind: str) -> str:
                       "", f"Completed runs whose y left the design domain after the warm-up (inside the emulation's "
                           f"stop tolerance): {m['completed_outside_domain']['certificate_passes']} where the "
                           f"certificate passes, {m['completed_outside_domain']['certificate_fails']} where it fails."]
-            r = m["completed_rms_e_i_mm"]
-            lines += ["", "| loop certificate | completed runs | median RMS e_i (mm) | largest RMS e_i (mm) |",
-                      "|---|---|---|---|"]
-            lines += [f"| {label} | {r[key]['n']} | {_g(r[key]['median'])} | {_g(r[key]['max'])} |"
-                      for label, key in (("passes", "certificate_passes"), ("fails", "certificate_fails"))]
+            lines += _by_verdict_markdown(m["completed_rms_e_i_mm"], "RMS e_i")
             lines += _resting_markdown(m)
         else:
             lines += ["", f"Designs failed: {m['designs_failed']}"]
@@ -379,7 +378,6 @@ def summary_markdown(summary: dict[str, Any], kind: str) -> str:
 def _resting_markdown(m: dict[str, Any]) -> list[str]:
     """The certificate against "completed and resting within the limit" (see :func:`resting_verdict`)."""
     a, lim = m["certificate_vs_resting"], m["static_error_max_mm"]
-    r = m["completed_static_e_i_mm"]
     lines = ["", f"Judged as the certificate judges (its static-error check): a run succeeds when it completed and "
                  f"rests within {_g(lim * 1e3, '.3g')} um of the desired curve (resting offset static_e_i_mm, the "
                  f"mean line of e_i over the samples at rest, at most {_g(lim, '.3g')} mm).", "",
@@ -389,12 +387,15 @@ def _resting_markdown(m: dict[str, Any]) -> list[str]:
              "", f"Certificate and emulation agree on {_g(m['certificate_resting_agreement_share'], '.1%')} of the runs "
                  f"judged this way ({a['certificate_not_evaluated']} without a certificate; "
                  f"{m['completed_without_resting_offset']} completed runs without a resting offset count as "
-                 f"resting farther).",
-             "", "| loop certificate | completed runs | median resting offset (mm) | largest resting offset (mm) |",
-             "|---|---|---|---|"]
-    lines += [f"| {label} | {r[key]['n']} | {_g(r[key]['median'])} | {_g(r[key]['max'])} |"
-              for label, key in (("passes", "certificate_passes"), ("fails", "certificate_fails"))]
-    return lines
+                 f"resting farther)."]
+    return lines + _by_verdict_markdown(m["completed_static_e_i_mm"], "resting offset")
+
+
+def _by_verdict_markdown(r: dict[str, dict[str, Any]], what: str) -> list[str]:
+    """The table of :func:`completed_by_verdict` (a metric in mm, named ``what``)."""
+    return ["", f"| loop certificate | completed runs | median {what} (mm) | largest {what} (mm) |", "|---|---|---|---|"] + \
+        [f"| {label} | {r[key]['n']} | {_g(r[key]['median'])} | {_g(r[key]['max'])} |"
+         for label, key in (("passes", "certificate_passes"), ("fails", "certificate_fails"))]
 
 
 def write_summary(summary: dict[str, Any], kind: str, root: Path) -> tuple[Path, Path]:
