@@ -104,6 +104,7 @@ and settles after a larger step only because that step's band (5 % of its desire
 force-noise floor) happens to be wider.  Whether the operating point is accurate should not hang
 on the size of the test signal's steps, so the limit is the floor every band shares."""
 
+
 def static_error_limit(spec) -> float:
     """The limit of the static error for a spec (:class:`~dea_ic_cli.spec.Spec`): its
     ``design.static_error_max_mm``, else ``STATIC_ERROR_MAX_MM`` (the certificate's and the

@@ -152,18 +152,18 @@ def _rest_pass(t, e, f, is_step, warmup_s, rest_delay_s, acc, t_step):
         for r in (0, 1):
             if r == 1 and not t[i] >= warmup_s:
                 continue
-            if acc[r, 7] != acc[r, 7]:  # the first sample at rest: the origin of x (keeps the sums well conditioned)
-                acc[r, 7] = f[i]
-            x = f[i] - acc[r, 7]
-            acc[r, 0] += 1.0
-            acc[r, 1] += x
-            acc[r, 2] += x * x
-            acc[r, 3] += e[i]
-            acc[r, 4] += x * e[i]
-            if x < acc[r, 5]:
-                acc[r, 5] = x
-            if x > acc[r, 6]:
-                acc[r, 6] = x
+            if acc[r, _R_X0] != acc[r, _R_X0]:  # the first sample at rest: the origin of x (keeps the sums well conditioned)
+                acc[r, _R_X0] = f[i]
+            x = f[i] - acc[r, _R_X0]
+            acc[r, _R_N] += 1.0
+            acc[r, _R_X] += x
+            acc[r, _R_XX] += x * x
+            acc[r, _R_E] += e[i]
+            acc[r, _R_XE] += x * e[i]
+            if x < acc[r, _R_XMIN]:
+                acc[r, _R_XMIN] = x
+            if x > acc[r, _R_XMAX]:
+                acc[r, _R_XMAX] = x
 
 
 def resting_offset(acc: np.ndarray) -> float:
