@@ -7,16 +7,36 @@ OUT    ?= results
 SPEC   ?= specs/fig8a.yaml
 JOBS   ?= $(shell nproc 2>/dev/null || echo 2)
 
-.PHONY: help setup demo test test-fast lint bench all docs clean
+.PHONY: help setup lock demo test test-fast lint bench all docs clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | expand -t 11
 
-$(STAMP): pyproject.toml
-	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test,dev]'
+# Everything is installed from lock/ (exact versions, every file's hash checked): lock/uv.txt holds the
+# installer, lock/requirements.txt the runtime, test, lint and build packages for every supported
+# Python.  `make lock` re-resolves both to the newest versions pyproject.toml's ranges allow.
+UV_VERSION := 0.13.15
+UV_ENV := .uv
+UV     := $(UV_ENV)/bin/uv
+export UV_PYTHON_DOWNLOADS := never
+
+$(UV): lock/uv.txt
+	rm -rf $(UV_ENV)
+	$(PYTHON) -m venv $(UV_ENV)
+	$(UV_ENV)/bin/python -m pip install --quiet --disable-pip-version-check --no-deps --require-hashes -r lock/uv.txt
+	touch $(UV)
+
+$(STAMP): lock/requirements.txt pyproject.toml $(UV)
+	test -x $(BIN)/python || $(UV) venv --quiet --python $(PYTHON) $(VENV)
+	$(UV) pip sync --quiet --python $(BIN)/python --require-hashes lock/requirements.txt
+	$(UV) pip install --quiet --python $(BIN)/python --no-deps --no-build-isolation -e .
 	touch $(STAMP)
+
+lock: $(UV)  ## re-resolve lock/ to the newest versions pyproject.toml allows (UV_VERSION pins the installer)
+	echo "uv==$(UV_VERSION)" | $(UV) pip compile - --quiet --universal --generate-hashes --upgrade \
+	  --custom-compile-command "make lock" -o lock/uv.txt
+	$(UV) pip compile pyproject.toml --quiet --group build --all-extras --universal --generate-hashes --upgrade \
+	  --custom-compile-command "make lock" -o lock/requirements.txt
 
 setup: $(STAMP)  ## create .venv and install dea-ic with its test and lint tools
 

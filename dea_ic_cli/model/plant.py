@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from numpy.polynomial import polynomial as npoly
@@ -30,7 +31,8 @@ class Plant:
     """
 
     m_kg: float
-    kind: str
+    kind: ClassVar[str]
+    """'reference' or 'identified', as plant.kind of the spec: a property of the class, not a parameter."""
 
     # -- coefficient functions of (4), (6) -----------------------------------------------------
     def a21(self, y):  # 1/s^2
@@ -165,7 +167,7 @@ class ReferencePlant(Plant):
     y_n_mm: float = 2.95
     m_g: float = 2.05
     Re0_kohm: float = 20.0
-    kind: str = "reference"
+    kind: ClassVar[str] = "reference"
 
     # -- geometry -----------------------------------------------------------------------------
     @property
@@ -279,7 +281,7 @@ class IdentifiedPlant(Plant):
     b21_coef: tuple[float, ...]
     Ce_nF_coef: tuple[float, ...]
     Re_kohm_coef: tuple[float, ...]
-    kind: str = "identified"
+    kind: ClassVar[str] = "identified"
 
     @property
     def m_kg(self) -> float:  # type: ignore[override]

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 from scipy.stats import qmc
@@ -118,7 +119,7 @@ class ScaledPlant(Plant):
     base: IdentifiedPlant
     scales: tuple[tuple[str, float], ...]
     m_g: float
-    kind: str = "identified"
+    kind: ClassVar[str] = "identified"
 
     @property
     def m_kg(self) -> float:  # type: ignore[override]
@@ -156,7 +157,7 @@ def plant_at(nominal: Plant, box: ParameterBox, values: np.ndarray) -> Plant:
     """The plant with the box's parameters set to ``values`` (P,), all others nominal."""
     pars = {n: float(v) for n, v in zip(box.names, values)}
     if isinstance(nominal, ReferencePlant):
-        return ReferencePlant(**(dataclasses.asdict(nominal) | pars))
+        return dataclasses.replace(nominal, **pars)
     if isinstance(nominal, IdentifiedPlant):
         scales = tuple((n.split(":", 1)[1], v) for n, v in pars.items() if n.startswith("scale:"))
         return ScaledPlant(nominal, scales, pars.get("m_g", nominal.m_g))
