@@ -4,6 +4,7 @@ in a real headless browser where one is installed (Debian's chromium)."""
 from __future__ import annotations
 
 import math
+import os
 import shutil
 import subprocess
 from html.parser import HTMLParser
@@ -19,7 +20,7 @@ from dea_ic_cli.io.hdf5 import read_design, read_traces, write_design, write_tra
 from dea_ic_cli.io.page import batch_page
 
 CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--disable-background-networking",
                   "--disable-component-update", "--disable-sync", "--no-first-run")
 BROWSER_TIMEOUT_S = 120
 
@@ -94,12 +95,16 @@ def test_the_page_marks_status_never_settled_and_saturated_runs_and_shows_the_ma
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"no headless browser at {CHROMIUM} (Debian: apt install "
-                                                        f"chromium)")
 def test_the_page_in_a_headless_browser(page, tmp_path):
     """Chromium loads the page from disk: the DOM it builds holds the tables, and every image has
     loaded (a probe page reads naturalWidth of each image through an iframe; file URLs are one
-    origin with --allow-file-access-from-files)."""
+    origin with --allow-file-access-from-files).  Without a browser the test skips, except where
+    DEA_IC_REQUIRE_BROWSER is set (.ci/run sets it after installing chromium): there it fails."""
+    if not Path(CHROMIUM).exists():
+        reason = f"no headless browser at {CHROMIUM} (Debian: apt-get install chromium)"
+        if os.environ.get("DEA_IC_REQUIRE_BROWSER"):
+            pytest.fail(f"{reason}, and DEA_IC_REQUIRE_BROWSER is set")
+        pytest.skip(reason)
     out, _ = page
     probe = tmp_path / "probe.html"
     probe.write_text(f"""<!DOCTYPE html><html><body><div id="result">pending</div>

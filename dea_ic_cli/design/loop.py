@@ -65,9 +65,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 from scipy.linalg import expm
 
+from ..compiled import jit
 from ..model.augmented import build_augmented
 from ..model.plant import Plant
 from ..model.profiles import Profile
@@ -290,7 +290,7 @@ def _profile_zoh(Mi: tuple[float, ...], Tc_s: float) -> np.ndarray:
     return E
 
 
-@njit(cache=True)
+@jit()
 def _rows_times(a: np.ndarray, H: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover (compiled)
     """out[p, r, :] = sum_j a[p, r, j] H[p, j, :] for every point p, skipping the zero coefficients.
 

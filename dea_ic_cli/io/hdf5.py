@@ -48,8 +48,8 @@ from typing import Any
 
 import h5py
 import numpy as np
-from numba import njit
 
+from ..compiled import jit
 from ..declare import declaration, declared
 from ..design.integrity import structural_findings
 from ..design.synthesis import Design
@@ -413,7 +413,7 @@ def write_design(path: str | Path, loaded: LoadedSpec, inputs: SpecIdentity, des
 # ---------------------------------------------------------------------------------------------
 # traces.h5
 # ---------------------------------------------------------------------------------------------
-@njit(cache=True, nogil=True)
+@jit(nogil=True)
 def shuffle_into(x: np.ndarray, stage: np.ndarray, fill: int) -> None:
     """Write samples ``x`` into a shuffled chunk from position ``fill``, in the stage's storage type.
 
@@ -443,7 +443,7 @@ def shuffle_into(x: np.ndarray, stage: np.ndarray, fill: int) -> None:
                 stage[j, fill + i] = (w >> np.uint32(8 * j)) & np.uint32(0xFF)
 
 
-@njit(cache=True, nogil=True)
+@jit(nogil=True)
 def _plane_stats(stage: np.ndarray) -> np.ndarray:
     """Per byte plane (row) of a shuffled chunk, on every PLANE_STATS_STRIDE-th byte: the entropy of
     the byte histogram (bits per byte) and the share of bytes equal to their predecessor.

@@ -30,9 +30,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 from scipy import signal
 
+from ..compiled import jit
 from .selfsensing import RE_SCALE_KV_PER_UA_PER_KOHM, BandPass, design_bandpass, estimate_capacitance
 
 REGRESSION_LATENCY_SAMPLES = 2
@@ -66,7 +66,7 @@ def rls_tracking_response(frequency_hz: np.ndarray, forgetting: float, latency_s
     return z ** (-latency_samples) * (1.0 - forgetting) / (1.0 - forgetting / z)
 
 
-@njit(cache=True)
+@jit()
 def rc_mean_currents(v_kV, Ce_nF, Re_kohm, T_s):
     """Period-mean currents (uA) of the RC model (33) driven by ``v_kV`` at the samples.
 

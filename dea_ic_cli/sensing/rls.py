@@ -7,10 +7,11 @@ numba simulation kernel (it is compiled with ``numba.njit`` and also callable fr
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from ..compiled import jit
 
 
-@njit(cache=True)
+@jit()
 def rls_update(theta, P, phi, z, forgetting):
     """One RLS step with exponential forgetting.
 
@@ -70,7 +71,7 @@ def rls_update(theta, P, phi, z, forgetting):
     return theta_new, P_new
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def rls_update_2(theta0, theta1, P00, P01, P11, phi0, phi1, z, forgetting):
     """:func:`rls_update` for two parameters on scalars (no arrays, no allocation).
 

@@ -31,9 +31,9 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 from scipy import signal
 
+from ..compiled import jit
 from .rls import rls_update_2
 
 RE_SCALE_KV_PER_UA_PER_KOHM = 1e-6
@@ -135,7 +135,7 @@ def estimator_initial(bandpass: BandPass, v0_kV: float, i0_uA: float, theta0, P0
                           float(theta0[0]), float(theta0[1]), float(P0[0, 0]), float(P0[0, 1]), float(P0[1, 1]))
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def estimator_step(p, s, v_meas_kV, i_meas_uA):
     """Band-pass, derivative pairing and RLS update (34) for one acquisition sample.
 
@@ -168,7 +168,7 @@ def estimator_step(p, s, v_meas_kV, i_meas_uA):
     return EstimatorState(zv0, zv1, zi0, zi1, vb, s.v1_kV, ib, s.i1_uA, th0, th1, P00, P01, P11)
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def interp_uniform(x0, dx, table, x):
     """Linear interpolation in a table sampled at x0 + k dx; clamps outside the table."""
     r = (x - x0) / dx
@@ -225,7 +225,7 @@ def calibration_inverse(y_mm: np.ndarray, Ce_nF: np.ndarray, n: int = 4096) -> C
     return Calibration(Ce0_nF=float(grid[0]), dCe_nF=float(grid[1] - grid[0]), y_of_Ce_mm=np.interp(grid, Ce_nF, y_mm))
 
 
-@njit(cache=True)
+@jit()
 def _estimate_loop(p, s, v_kV, i_uA):
     n = v_kV.shape[0]
     out = np.empty((n, 2))

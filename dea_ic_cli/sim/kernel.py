@@ -31,9 +31,9 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
 from numba.extending import intrinsic
 
+from ..compiled import jit
 from .records import (
     STATUS_COMPLETED,
     STATUS_DIVERGED,
@@ -93,12 +93,12 @@ def _unmanaged(typingctx, arr):
     return arr(arr), codegen
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _unmanaged_table(t):
     return TableParams(t.y0_mm, t.dy_mm, _unmanaged(t.values))
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def unmanaged_params(p):
     """``p`` with every array replaced by an :func:`_unmanaged` view, for the duration of one chunk.
 
@@ -125,7 +125,7 @@ def unmanaged_params(p):
                         sensing, p.mechanics, _unmanaged_table(p.plant))
 
 
-@njit(cache=True, nogil=True)
+@jit(nogil=True)
 def run_chunk(p, st, k_end, f_ref, noise_v, noise_i, noise_f, out):
     """Simulate acquisition samples ``st.k`` .. ``k_end - 1`` (see the module notes).
 

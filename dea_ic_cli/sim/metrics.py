@@ -13,8 +13,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from ..compiled import jit
 from .trace import Metrics
 
 STEP_DETECT_FRACTION = 0.05
@@ -92,7 +92,7 @@ def _new_stats() -> np.ndarray:
     return acc
 
 
-@njit(cache=True)
+@jit()
 def _stats_pass(t, e, y, y_hat, sat, v_cmd, v_in, warmup_s, y_lo, y_hi, acc, peak_v):
     """Add samples to the running statistics ``acc`` (2, 8) and ``peak_v`` (1,), in place, one pass.
 
@@ -136,7 +136,7 @@ def _new_rest() -> np.ndarray:
     return acc
 
 
-@njit(cache=True)
+@jit()
 def _rest_pass(t, e, f, is_step, warmup_s, rest_delay_s, acc, t_step):
     """Add the samples at rest to the resting line's sums ``acc`` (2, 8), in place, in sample order.
 
@@ -179,7 +179,7 @@ def resting_offset(acc: np.ndarray) -> float:
     return float(max(abs(e_mean + b * (acc[_R_XMIN] - x_mean)), abs(e_mean + b * (acc[_R_XMAX] - x_mean))))
 
 
-@njit(cache=True)
+@jit()
 def _trailing_mean_pass(e, ring, n_seen, n_avg, out):
     """Trailing mean of |e| over n_avg samples (fewer at the start of the run), in place into ``out``.
 

@@ -23,8 +23,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
-
+from ..compiled import jit
 from ..sensing.selfsensing import estimator_step, interp_uniform
 from .records import (
     ControllerOutput,
@@ -47,7 +46,7 @@ MM_PER_S2_PER_N_PER_KG = 1000.0
 
 
 # -- plant table -----------------------------------------------------------------------------------------
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def table_row(table, y_mm):
     """Grid cell (k, w) of ``y_mm`` in a :class:`TableParams`: value = (1 - w) v[k] + w v[k + 1],
     clamped to the ends (NaN maps to the first point, so that a diverging state never indexes out
@@ -62,14 +61,14 @@ def table_row(table, y_mm):
     return k, r - k
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def table_at(table, k, w, col):
     """Column ``col`` of a :class:`TableParams` in the cell (k, w) of :func:`table_row`."""
     v = table.values
     return v[k, col] * (1.0 - w) + v[k + 1, col] * w
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _dea_acceleration(table, k, w, yd, x3, u_kV2, f_N, acc):
     """dx2/dt of (3): g(y) + a22 x2 + a23 x3 + b21 u - acc f  (4)-(6)."""
     return (table_at(table, k, w, C_G) + table_at(table, k, w, C_A22) * yd + table_at(table, k, w, C_A23) * x3
@@ -77,7 +76,7 @@ def _dea_acceleration(table, k, w, yd, x3, u_kV2, f_N, acc):
 
 
 # -- interaction controller ---------------------------------------------------------------------------
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def profile_zoh_step(p, x1_mm, x2_mm_per_s, f_N):
     """One control period of the msd profile (10) by its exact ZOH discretisation (f held).
 
@@ -89,7 +88,7 @@ def profile_zoh_step(p, x1_mm, x2_mm_per_s, f_N):
     return n1, n2
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def desired_displacement(p, x_i1_mm, y_mm, f_N):
     """y* of the profile (8): x_i1 for the msd profile (10) (y* = C_i x_i), else (9)
     y0* - f / k*(y) with 1/k* interpolated in its table."""
@@ -99,7 +98,7 @@ def desired_displacement(p, x_i1_mm, y_mm, f_N):
                                                y_mm)  # (9)
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def controller_step(p, s, y_mm, v_mm_per_s, f_N):
     """One sample of the interaction controller, in double precision.
 
@@ -160,7 +159,7 @@ def controller_step(p, s, y_mm, v_mm_per_s, f_N):
     return out, ControllerState(x_s, x1, x2, line)
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def reference_profile_step(p, r, f_N):
     """The msd profile states driven by the force actually on the DEA (for e_i_true); static
     profiles have none."""
@@ -171,7 +170,7 @@ def reference_profile_step(p, r, f_N):
 
 
 # -- force loop -----------------------------------------------------------------------------------------
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def force_loop_step(p, s, f_ref_N, f_meas_N, first):
     """One force-loop sample: PID on the load-cell force plus the reference as feed-forward.
 
@@ -208,7 +207,7 @@ def force_loop_step(p, s, f_ref_N, f_meas_N, first):
 
 
 # -- electrical side -----------------------------------------------------------------------------------
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def amplifier_input(p, v_cmd_kV, t_s, rig):
     """Amplifier input at t: actuation plus probe (rig mode), clamped to [0, v_max]; in ideal
     mode the commanded voltage, never above v_max."""
@@ -218,7 +217,7 @@ def amplifier_input(p, v_cmd_kV, t_s, rig):
     return min(v_cmd_kV, p.v_max_kV)
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def electrical_tick(p, s, v_cmd_kV, t_s, Ce_nF, Re_kohm):
     """Probe, amplifier and RC circuit (33) over one acquisition period [t, t + T).
 
@@ -293,7 +292,7 @@ def electrical_tick(p, s, v_cmd_kV, t_s, Ce_nF, Re_kohm):
 
 
 # -- self-sensing ---------------------------------------------------------------------------------------
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def sensing_tick(p, s, v_meas_kV, i_meas_uA, u_kV2, f_meas_N):
     """One acquisition sample of the self-sensing chain (Sec. III-F).
 
@@ -352,7 +351,7 @@ def sensing_tick(p, s, v_meas_kV, i_meas_uA, u_kV2, f_meas_N):
 
 
 # -- mechanics --------------------------------------------------------------------------------------------
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def cell_force(p, y_mm, yd, s_mm, sd):
     """Load-cell force (N): spring-damper while in contact (y > s), and it can only push."""
     d = y_mm - s_mm
@@ -362,7 +361,7 @@ def cell_force(p, y_mm, yd, s_mm, sd):
     return f if f > 0.0 else 0.0
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _rhs(p, table, y, yd, x3, s, sd, u_kV2, F_m, f_ext, rig):
     """Right-hand side of the truth mechanics; returns (y', y'', x3', s', s'')."""
     k, w = table_row(table, y)
@@ -379,7 +378,7 @@ def _rhs(p, table, y, yd, x3, s, sd, u_kV2, F_m, f_ext, rig):
     return yd, ydd, x3d, sd, sdd
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def mechanics_rk4(p, table, s, u_kV2, F_motor_N, f_ext_N, rig):
     """One classical RK4 step of length ``p.step_s`` on [y, dy/dt, x3, s, ds/dt].
 
