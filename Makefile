@@ -28,7 +28,7 @@ $(UV): lock/uv.txt
 
 $(STAMP): lock/requirements.txt pyproject.toml $(UV)
 	test -x $(BIN)/python || $(UV) venv --quiet --python $(PYTHON) $(VENV)
-	$(UV) pip sync --quiet --python $(BIN)/python --require-hashes lock/requirements.txt
+	$(UV) pip sync --quiet --python $(BIN)/python --require-hashes --compile-bytecode lock/requirements.txt
 	$(UV) pip install --quiet --python $(BIN)/python --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
@@ -45,11 +45,20 @@ demo: $(STAMP)  ## design, simulate and report the default spec (SPEC=specs/fig8
 	$(BIN)/dea-ic simulate --out $(OUT)
 	$(BIN)/dea-ic report --out $(OUT)
 
+# The suite on every core, one test module per worker at a time (its module fixtures are built once).
+# Every test that starts a Python process pays for its imports: the installed packages are compiled
+# to bytecode at install (--compile-bytecode above) and the package's own modules here, so that
+# no process compiles them from source (where PYTHONDONTWRITEBYTECODE is set, none would be cached).
+PYTEST := $(BIN)/python -m pytest -q -n $(JOBS) --dist loadscope
+COMPILE := $(BIN)/python -m compileall -q dea_ic_cli
+
 test: $(STAMP)  ## run the whole test suite (what CI runs)
-	$(BIN)/python -m pytest -q
+	@$(COMPILE)
+	$(PYTEST)
 
 test-fast: $(STAMP)  ## the inner loop: every test not marked slow
-	$(BIN)/python -m pytest -q -m "not slow"
+	@$(COMPILE)
+	$(PYTEST) -m "not slow"
 
 lint: $(STAMP)  ## ruff on the package and tests, mypy on the core (model, design, sim, sensing)
 	$(BIN)/ruff check dea_ic_cli tests docs benchmarks

@@ -139,6 +139,29 @@ def infeasible():
     return ls, design_from_spec(ls), spec_identity(ls, code_version="code-1")
 
 
+@pytest.fixture(scope="session")
+def dask_scheduler():
+    """The address of one local Dask cluster (2 worker processes, as the studies start themselves),
+    shared by every study test that does not test the cluster's own start-up, shutdown or worker
+    deaths: those pass ``--scheduler`` and skip a cluster start each.  On loopback; its HTTP server
+    (which Dask starts even without a dashboard) on a free port, so that two test processes with a
+    cluster each do not compete for 8787."""
+    import logging
+
+    import dask
+    from distributed import LocalCluster
+
+    from dea_ic_cli.studies.executor import THREAD_ENV, UNSET_PRE_SPAWN
+
+    with dask.config.set({f"distributed.nanny.pre-spawn-environ.{k}": None for k in UNSET_PRE_SPAWN}):
+        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR, env=dict(THREAD_ENV))
+    try:
+        yield cluster.scheduler_address
+    finally:
+        cluster.close(timeout=10)
+
+
 def assert_same(a, b, where: str = "") -> None:
     """Deep equality of (nested) dataclasses as read back from a file: same types (enums stay
     enums, tuples stay tuples), arrays with the same dtype, shape and values (nan equals nan)."""

@@ -215,13 +215,13 @@ def test_usage_errors_are_plain_on_a_terminal_too(tmp_path, env):
 
 
 @pytest.mark.slow
-def test_a_study_reports_through_the_same_layer(tmp_path):
+def test_a_study_reports_through_the_same_layer(tmp_path, dask_scheduler):
     """montecarlo: the progress bar on a terminal counts samples; piped, --json is the summary and
     nothing else, --quiet prints nothing; paths relative.  (Two draws of a one-second ideal run
     without the certificate: the second and third invocations reuse the stored samples.)"""
     write_spec(tmp_path, "lin", LIN)
     args = ["montecarlo", "lin.yaml", "--n", "2", "--vary", "plant.reference.C10_MPa=5%", "--modes", "ideal",
-            "--certificate", "off", "--workers", "1"]
+            "--certificate", "off", "--scheduler", dask_scheduler]
     code, out, tty = _run_with_tty_stderr(args, tmp_path, {"TERM": "xterm"})
     assert code == 0, tty
     assert "montecarlo of lin" in tty and ANSI.search(tty)  # the bar, on stderr

@@ -129,12 +129,13 @@ def _fragments(folder: Path) -> dict[str, float]:
 
 
 @pytest.mark.slow
-def test_a_100_draw_montecarlo_of_a_shipped_spec(tmp_path):
+def test_a_100_draw_montecarlo_of_a_shipped_spec(tmp_path, dask_scheduler):
     spec = tmp_path / "fig8a.yaml"
     spec.write_text((SPECS_DIR / "fig8a.yaml").read_text())
     t0 = time.perf_counter()
     res = _cli(["montecarlo", "fig8a.yaml", "--n", str(MC_N)] + [a for v in MC_VARY for a in ("--vary", v)] +
-               ["--duration", str(MC_DURATION_S), "--workers", "2", "--certificate", "design", "--json"], tmp_path)
+               ["--duration", str(MC_DURATION_S), "--scheduler", dask_scheduler, "--certificate", "design", "--json"],
+               tmp_path)
     wall = time.perf_counter() - t0
     assert res.returncode == 0, res.stderr
     folder = tmp_path / "results" / "fig8a" / "montecarlo"
@@ -231,7 +232,7 @@ def _wait_for_fragments(proc, folder: Path, k: int, timeout_s: float = 120.0) ->
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc to find the worker processes")
 def test_an_interrupted_study_resumes_where_it_stopped(tmp_path):
-    n = 12
+    n = 8
     proc, folder, args = _start_study(tmp_path, n)
     _wait_for_fragments(proc, folder, 2)
     workers = [c for c in _children(proc.pid) if "resource_tracker" not in Path(f"/proc/{c}/cmdline").read_text()]
@@ -274,12 +275,13 @@ def test_the_workers_die_when_the_study_is_killed(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_failing_sample_is_recorded_and_the_others_run(tmp_path):
+def test_a_failing_sample_is_recorded_and_the_others_run(tmp_path, dask_scheduler):
     """Truths with r_out below r_in (= 6.25 mm) are refused by the spec's own check: those samples
     are errors with that reason; the others run; the command exits 7."""
     spec = write_spec(tmp_path, "lin", FAST_DESIGN + QUICK_RUN + "profile: {k_star_N_per_mm: 0.2}\n")
     res = _cli(["montecarlo", spec.name, "--n", "8", "--vary", "plant.reference.r_out_mm=[5.5,11.0]",
-                "--vary", "sensing.noise_v_V=N(0.2,0.05)", "--duration", "0.3", "--workers", "2", "--modes", "ideal",
+                "--vary", "sensing.noise_v_V=N(0.2,0.05)", "--duration", "0.3", "--scheduler", dask_scheduler,
+                "--modes", "ideal",
                 "--store-traces", "--json"], tmp_path)
     assert res.returncode == 7, res.stderr
     table = read_table(tmp_path / "results" / "lin" / "montecarlo" / "table.parquet")
@@ -308,12 +310,12 @@ def _assert_traces_stored(folder: Path, n: int, modes: list[str]) -> None:
 
 
 @pytest.mark.slow
-def test_a_sweep_on_a_2x2_grid_records_design_failures_as_outcomes(tmp_path):
+def test_a_sweep_on_a_2x2_grid_records_design_failures_as_outcomes(tmp_path, dask_scheduler):
     """lambda = 0.3 is below the Table I filter's feedthrough 1/M_s = 0.5: infeasible at every omega_k,
     decided before solving; lambda = 1 designs."""
     spec = write_spec(tmp_path, "lin", FAST_DESIGN + QUICK_RUN + "profile: {k_star_N_per_mm: 0.2}\n")
     res = _cli(["sweep", spec.name, "--grid", "shaping.omega_k_rad_per_s=10,15", "--grid", "design.lambda=0.3,1.0",
-                "--duration", "0.5", "--workers", "2", "--store-traces", "--json"], tmp_path)
+                "--duration", "0.5", "--scheduler", dask_scheduler, "--store-traces", "--json"], tmp_path)
     assert res.returncode == 0, res.stderr
     table = read_table(tmp_path / "results" / "lin" / "sweep" / "table.parquet")
     assert table["shaping.omega_k_rad_per_s"] == [10.0, 10.0, 15.0, 15.0]

@@ -85,8 +85,8 @@ def test_the_installer_is_pinned_where_make_reads_it():
     assert re.search(rf"^UV_VERSION := {re.escape(str(uv[1]))}$", makefile, re.M)
 
 
-@pytest.mark.skipif(Path(sys.prefix).resolve() != (ROOT / ".venv").resolve(),
-                    reason="not the environment of make setup (.venv): its packages are the user's choice")
+@pytest.mark.skipif(Path(sys.prefix).resolve().parent != ROOT or not Path(sys.prefix).name.startswith(".venv"),
+                    reason="not an environment of make setup (.venv): its packages are the user's choice")
 def test_this_environment_runs_the_locked_versions():
     """What make setup installed is the lock, for the tools as for the libraries (pytest, mypy and ruff
     included): a package upgraded by hand, or an older lock, fails here."""
