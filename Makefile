@@ -49,7 +49,7 @@ demo: $(STAMP)  ## design, simulate and report the default spec (SPEC=specs/fig8
 # Every test that starts a Python process pays for its imports: the installed packages are compiled
 # to bytecode at install (--compile-bytecode above) and the package's own modules here, so that
 # no process compiles them from source (where PYTHONDONTWRITEBYTECODE is set, none would be cached).
-PYTEST := $(BIN)/python -m pytest -q -n $(JOBS) --dist loadscope
+PYTEST := $(BIN)/python -m pytest -q -n $(JOBS) --dist loadscope --durations=10
 COMPILE := $(BIN)/python -m compileall -q dea_ic_cli
 
 test: $(STAMP)  ## run the whole test suite (what CI runs)
@@ -79,5 +79,8 @@ docs: $(STAMP)  ## regenerate the tables of docs/spec.md and docs/hdf5.md from t
 	$(BIN)/python docs/build_spec_doc.py
 	$(BIN)/python docs/build_hdf5_doc.py
 
-clean:  ## remove generated results and benchmark outputs (not the venv)
+clean:  ## remove generated results, benchmark outputs and the compiled-kernel caches (not the venv)
 	rm -rf $(OUT) benchmarks/out
+	test ! -x $(BIN)/python || $(BIN)/python -c "import shutil; from dea_ic_cli.compiled import cache_root; \
+	  shutil.rmtree(cache_root(), ignore_errors=True); print('removed', cache_root())"
+	find dea_ic_cli tests -name '*.nb[ic]' -delete

@@ -106,6 +106,37 @@ def write_spec(folder: Path, name: str, text: str) -> Path:
     return p
 
 
+# -- the compiled kernels, once -----------------------------------------------------------------------
+WARM_UP_SPEC = FAST_DESIGN + "profile: {k_star_N_per_mm: 0.2}\n" + QUICK_RUN.replace(
+    "duration_s: 1.0, warmup_s: 0.3, modes: [ideal]", "duration_s: 0.05, warmup_s: 0.01, modes: [ideal, rig]")
+"""Design, simulate (both modes) and store: every kernel of the package is compiled on the way."""
+
+
+def pytest_configure(config):
+    """Under pytest-xdist, compile the numba kernels in the controlling process before the workers
+    start: on a cold cache (a fresh machine, or the first run after a core edit) every worker and
+    every command a test starts would otherwise compile the same kernels at once (~15 s each).
+    Done once per kernel code version (a marker in its cache folder)."""
+    if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None):
+        return
+    import tempfile
+
+    from dea_ic_cli.compiled import cache_dir
+
+    where = cache_dir()
+    marker = where / "warm-up-done" if where is not None else None
+    if marker is not None and marker.exists():
+        return
+    with tempfile.TemporaryDirectory(prefix="dea-ic-warm-up-") as d:
+        write_spec(Path(d), "warm", WARM_UP_SPEC)
+        for args in (["design", "warm.yaml", "-q"], ["simulate", "-q"]):
+            res = run_cli(args, Path(d))
+            if res.code != 0:
+                raise pytest.UsageError(f"the kernel warm-up failed: dea-ic {' '.join(args)}: {res.err.strip()}")
+    if marker is not None:
+        marker.touch()
+
+
 # -- fixtures ----------------------------------------------------------------------------------------
 @pytest.fixture(scope="session")
 def plant() -> ReferencePlant:

@@ -359,6 +359,7 @@ def test_a_tampered_gain_fails_verify(tmp_path):
     assert run_cli(["verify", str(f)], tmp_path).code == 6  # edited in place: damaged
 
 
+@pytest.mark.slow
 def test_a_domain_too_wide_is_never_reported_as_designed(tmp_path):
     """The domain 0.5-5 mm (the default before domains were chosen automatically) gives gains the
     rig loop cannot run: exit 4, the failing check and the fix named, K null in --json (the

@@ -48,6 +48,7 @@ def designed_dir(tmp_path_factory):
 
 
 # -- --json ------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_every_command_that_reports_has_json(designed_dir):
     d = designed_dir
     for args in (["validate", "lin.yaml"], ["statics", "lin.yaml"], ["design", "lin.yaml"],
@@ -150,6 +151,7 @@ def test_usage_errors_are_one_plain_line(tmp_path):
         assert not BOX_CHARS.search(res.err + res.out)
 
 
+@pytest.mark.slow
 def test_paths_are_relative_to_the_working_directory(designed_dir):
     """The current experiment is recorded with absolute paths; what is printed is relative."""
     res = run_cli(["simulate"], designed_dir)

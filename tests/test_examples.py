@@ -18,6 +18,7 @@ RMS_PRINT_DIGITS_UM = 1e-3
 """The script prints the RMS in um with three decimals."""
 
 
+@pytest.mark.slow
 def test_plot_fig8_reads_traces_into_pandas(tmp_path):
     write_spec(tmp_path, "lin", FAST_DESIGN + QUICK_RUN.replace("modes: [ideal]", "modes: [ideal, rig]")
                + "profile: {k_star_N_per_mm: 0.2}\n")

@@ -32,6 +32,7 @@ def designs(text: str):
     return on, design_from_spec(on), design_from_spec(parse_spec(text.replace("REFINE", "false")))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("text", [STATIC, DYNAMIC], ids=["static", "msd"])
 def test_the_refined_gain_is_never_worse_and_carries_a_certificate_that_verifies(text):
     loaded, d, lmi_d = designs(text)
@@ -56,6 +57,7 @@ def test_the_refined_gain_is_never_worse_and_carries_a_certificate_that_verifies
         assert d.P12 is None and np.array_equal(d.K, lmi_d.K)
 
 
+@pytest.mark.slow
 def test_the_static_refinement_reduces_the_gain_substantially():
     # measured: ||K~ W|| falls by 33 % on fig8a (50 points) and by 33 % on this coarse grid; the
     # assertion asks for at least a fifth
@@ -122,6 +124,7 @@ def test_the_refinement_stops_at_the_first_iterate_that_fails_and_keeps_the_one_
     assert np.array_equal(r.K_hat, seen[1]) and r.norm_KW == r.steps[1].norm_KW
 
 
+@pytest.mark.slow
 def test_every_accepted_iterate_satisfies_19_with_its_own_P():
     d, P0, K0, check, dense = _start(DYNAMIC)
     iterates = []
@@ -138,6 +141,7 @@ def test_every_accepted_iterate_satisfies_19_with_its_own_P():
     assert r.norm_KW <= r.norm_KW_start
 
 
+@pytest.mark.slow
 def test_a_refined_design_is_stored_and_reverified_by_the_cli(tmp_path):
     import h5py
     from conftest import run_cli, write_spec

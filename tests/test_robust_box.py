@@ -136,6 +136,7 @@ def test_the_auto_start_holds_the_static_equilibria_of_every_sampled_plant():
     assert start_derivative == pytest.approx(start_nominal, abs=OP_INTERPOLATION_MM)
 
 
+@pytest.mark.slow
 def test_a_robust_design_passes_every_check_over_the_box_and_runs_on_the_worst_case_plant(tmp_path):
     write_spec(tmp_path, "robust", _text())
     res = run_cli(["design", "robust.yaml"], tmp_path)

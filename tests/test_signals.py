@@ -119,6 +119,7 @@ def _temp_files(root: Path) -> list[Path]:
     return [p for p in root.rglob("*") if ".tmp-" in p.name]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_batch_stops_its_workers_on_sigterm_and_sigint(tmp_path, sig, code):
     proc, workers = _start_batch(tmp_path)
@@ -139,6 +140,7 @@ def test_batch_stops_its_workers_on_sigterm_and_sigint(tmp_path, sig, code):
     assert not (tmp_path / "results" / "summary.md").exists()
 
 
+@pytest.mark.slow
 def test_batch_workers_die_when_the_batch_is_killed(tmp_path):
     proc, workers = _start_batch(tmp_path)
     proc.kill()  # SIGKILL: no handler runs in the batch process
@@ -148,6 +150,7 @@ def test_batch_workers_die_when_the_batch_is_killed(tmp_path):
     assert left == []
 
 
+@pytest.mark.slow
 def test_a_worker_that_dies_fails_only_its_spec(tmp_path):
     """The OOM killer or a user may kill one worker: its spec fails (exit 7), the other finishes."""
     proc, workers = _start_batch(tmp_path, n_specs=2)
@@ -162,6 +165,7 @@ def test_a_worker_that_dies_fails_only_its_spec(tmp_path):
     assert "the worker process ended (exit code -9)" in out
 
 
+@pytest.mark.slow
 def test_design_stops_on_sigterm_without_a_partial_file(tmp_path):
     """A single-process command: SIGTERM during the design -> exit 143, one line, no design.h5."""
     (tmp_path / "slow.yaml").write_text(SLOWER_DESIGN + "profile: {k_star_N_per_mm: 0.2}\n")

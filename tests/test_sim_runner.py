@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from numba import njit
 
+from dea_ic_cli.compiled import jit
 from dea_ic_cli.design.synthesis import design_from_spec, model_from_spec
 from dea_ic_cli.errors import SpecError
 from dea_ic_cli.model.plant import ReferencePlant
@@ -507,7 +507,7 @@ def test_a_run_streamed_into_traces_h5_reads_back_as_the_in_memory_run(tmp_path)
     assert stored.status == "completed" and stored.decimate == 7 and stored.rates_hz == setup.rates_hz
 
 
-@njit(cache=True)  # compiling every stage twice takes ~10 s; cached for the next run
+@jit()  # compiling every stage twice takes ~10 s; cached (keyed on the package's kernel code) for the next run
 def _stages_both_ways(p, st, n):
     """Every stage on the records as built and on their unmanaged views, from the same inputs: the
     largest difference of their outputs (0 when each view holds the same values in the same fields)."""
@@ -536,6 +536,7 @@ def _stages_both_ways(p, st, n):
     return worst if same_scalars else math.inf
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["fig8a", "fig10a"])
 def test_the_kernel_reads_the_same_parameters_through_unmanaged_views(name):
     """run_chunk reads the records through kn.unmanaged_params (arrays without reference

@@ -56,6 +56,7 @@ def _rig_run(loaded, d, truth=None, duration_s=None):
 # ---------------------------------------------------------------------------------------------
 # design.domain: auto
 # ---------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_an_auto_domain_holds_the_desired_displacements_passes_and_the_rig_runs_inside():
     """fig8b without its domain: y*(f) = y0* - f / k* over the AM forces (computed here from the
     linear profile, independently of the statics code) lies inside the chosen domain, every check
@@ -78,6 +79,7 @@ def test_an_auto_domain_holds_the_desired_displacements_passes_and_the_rig_runs_
     assert float(tr.signals["y"].min()) >= d.y_domain_mm[0] - 0.05 * (d.y_domain_mm[1] - d.y_domain_mm[0])
 
 
+@pytest.mark.slow
 def test_growth_stops_where_the_certificate_fails_and_says_which_check():
     """fig10a without its domain: the lower end cannot reach the reachable interval's end (0.61 mm):
     the gain a lower y_min asks for makes the self-sensed rig loop grow (the reason the shipped spec
@@ -97,6 +99,7 @@ def test_growth_stops_where_the_certificate_fails_and_says_which_check():
     assert c.holds_transients and c.required_min_mm > c.y_min_mm
 
 
+@pytest.mark.slow
 def test_the_gain_budget_stops_growth_with_its_reason():
     """fig8b with design.domain_gain_limit: 1.2: trials that pass the certificate but raise ||K~ W||
     above 1.2 x the start domain's are not accepted; the chosen design's ||K~ W|| stays within the
@@ -116,6 +119,7 @@ def test_the_gain_budget_stops_growth_with_its_reason():
     assert w_t < wide.y_domain_mm[1] - wide.y_domain_mm[0]
 
 
+@pytest.mark.slow
 def test_a_spec_without_design_block_designs_on_an_auto_domain_and_simulates_inside(tmp_path):
     """`{}`: the default plant, profile and force; the auto domain's design passes every check of
     the certificate and both emulated runs complete inside it."""
@@ -138,6 +142,7 @@ def test_a_spec_without_design_block_designs_on_an_auto_domain_and_simulates_ins
 # ---------------------------------------------------------------------------------------------
 # design.formulation
 # ---------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_the_own_actuator_on_a_wide_domain_exits_with_the_reason_and_its_auto_domain_designs():
     """On the domain 0.5-5 mm the continuous gain's sampled loop is unstable (|z| > 1 at 5 kHz with
     one period of delay); formulation auto then solves the sampled-data condition, which is
@@ -196,6 +201,7 @@ def test_the_sampled_formulation_certifies_a_stable_sampled_loop():
 BOX = {"parameters": {"F_n_N": "3%", "E_v_MPa": "10%"}, "samples": 4, "design_samples": 2}
 
 
+@pytest.mark.slow
 def test_robust_design_passes_the_continuous_loop_over_the_box_that_the_nominal_design_fails():
     """fig10a with F_n +-3 % and E_v +-10 %: at a plant of the sample the nominal gain's frozen
     continuous loop breaks lambda (H-inf f -> z above 1 at y = 1 mm); the robust design (the LMIs

@@ -34,6 +34,7 @@ def _box_text(weight_search: bool) -> str:
     return yaml.safe_dump(data, sort_keys=False)
 
 
+@pytest.mark.slow
 def test_the_weight_search_rescues_the_robust_box_whose_rig_loop_fails(tmp_path):
     """With the spec's W the robust gain fails the self-sensed rig loop at the low-F_n vertex
     (it grows at y = 1 mm); the search designs again with the x1 weight halved and doubled, and the
@@ -139,6 +140,7 @@ def test_the_search_stops_where_the_rig_loop_passes_but_another_check_fails():
     assert "operating point: headroom" in search.stop
 
 
+@pytest.mark.slow
 def test_an_auto_domain_searches_the_weight_on_its_final_design_only(monkeypatch):
     """docs/design.md: the weight search (and the refinement) run on the final design of an auto
     domain, not on the domain's trials -- also when design.search_grid_points equals
@@ -165,6 +167,7 @@ def test_an_auto_domain_searches_the_weight_on_its_final_design_only(monkeypatch
     assert flagged and set(flagged) <= {"final", "retreat"}, list(zip(moves, calls, strict=True))
 
 
+@pytest.mark.slow
 def test_a_refined_robust_design_verifies_as_stored():
     """design.refine on a robust design (here the box the weight search rescues): the refined
     certificate is verified at design time with the robust conditions over the design plant

@@ -20,7 +20,6 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
-from scipy.stats import qmc
 
 from ..declare import declared
 from .plant import IdentifiedPlant, Plant, ReferencePlant
@@ -104,6 +103,8 @@ def sample_box(box: ParameterBox, n_samples: int, max_vertices: int, seed: int) 
     pts = [bits]
     kinds = ["vertex"] * bits.shape[0]
     if n_samples > 0:
+        from scipy.stats import qmc  # here: scipy.stats takes 0.4 s to import, and most commands never sample
+
         lhs = qmc.LatinHypercube(d=P, seed=rng).random(n_samples)
         pts.append(lhs)
         kinds += ["space-filling"] * n_samples
