@@ -17,14 +17,21 @@ from dea_ic_cli import compiled
 PACKAGE = ROOT / "dea_ic_cli"
 
 PROBE = """
-import collections, numpy as np
-from dea_ic_cli.sim.stages import desired_displacement
-P = collections.namedtuple("P", "n_i y0_star_mm inv_k_star_y0_mm inv_k_star_dy_mm inv_k_star_mm_per_N")
-p = P(0, 3.0, 0.0, 1.0, np.array([10.0, 20.0, 30.0]))
-print(repr(desired_displacement(p, 0.0, 0.5, 0.01)))
+import numpy as np
+from dea_ic_cli.sensing.selfsensing import EstimatorParams, EstimatorState
+from dea_ic_cli.sim.records import SensingParams, SensingState, TableParams
+from dea_ic_cli.sim.stages import sensing_tick
+est = EstimatorParams(b0=0.2, b1=0.0, b2=-0.2, a1=-1.5, a2=0.6, sample_period_s=5e-5, forgetting=0.99)
+st = EstimatorState(0.0, 0.0, 0.0, 0.0, 1.0, 0.5, 2.0, 1.0, 20.0, 2.0, 1.0, 0.0, 1.0)
+p = SensingParams(est, 0.1, 0.01, np.linspace(1.0, 4.0, 50), False, 0.0, 0.0, 0.0,
+                  TableParams(0.0, 1.0, np.zeros((3, 9))), 0.9, 100.0, 0.5)
+s = SensingState(st, 0.5, 2.0, 0.0, 2.0, 2.0, 0.0, 0.0, 0.0)
+print(repr(sensing_tick(p, s, 1.2, 0.5, 1.4, 0.015).estimator.Re_hat_kohm))
 """
-"""desired_displacement (sim/stages.py) inlines interp_uniform of sensing/selfsensing.py: y* of (9)
-with 1/k* interpolated at y = 0.5 mm, 3 - 0.01 * 15 = 2.85 mm."""
+"""sensing_tick (sim/stages.py) inlines estimator_step (sensing/selfsensing.py), which inlines
+rls_update_2 (sensing/rls.py): the RLS estimate of Re after one sample.  Two files away from the
+cached function, the case numba's own cache does not see: on the former njit(cache=True) the
+edit below left the printed value unchanged."""
 
 
 def _uses_numba(path: Path) -> bool:
@@ -74,10 +81,9 @@ def test_the_cache_lives_under_its_own_root(tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
-def test_an_edited_helper_in_another_file_changes_the_cached_kernel(tmp_path):
-    """The stale-kernel case: edit interp_uniform (sensing/selfsensing.py) in a copy of the package
-    whose desired_displacement (sim/stages.py) is already cached; the kernel follows the edit, and
-    follows the revert too."""
+def test_an_edited_helper_two_files_away_changes_the_cached_kernel(tmp_path):
+    """The stale-kernel case: edit rls_update_2 (sensing/rls.py) in a copy of the package whose
+    sensing_tick (sim/stages.py) is already cached; the kernel follows the edit, and the revert."""
     shutil.copytree(PACKAGE, tmp_path / "dea_ic_cli", ignore=shutil.ignore_patterns("__pycache__"))
     env = {**os.environ, "PYTHONPATH": str(tmp_path), "DEA_IC_CACHE_DIR": str(tmp_path / "cache")}
 
@@ -86,14 +92,14 @@ def test_an_edited_helper_in_another_file_changes_the_cached_kernel(tmp_path):
                              check=True).stdout
         return float(out)
 
-    helper = tmp_path / "dea_ic_cli" / "sensing" / "selfsensing.py"
+    helper = tmp_path / "dea_ic_cli" / "sensing" / "rls.py"
     original = helper.read_text()
-    line = "    return table[k] * (1.0 - w) + table[k + 1] * w\n"
+    line = "    return t0, t1, q00, q01, q11\n"
     assert original.count(line) == 1
-    assert run() == pytest.approx(2.85)
-    assert run() == pytest.approx(2.85)  # now from the cache
+    before = run()
+    assert run() == before  # now from the cache
     assert any((tmp_path / "cache" / "numba").rglob("*.nbi"))
-    helper.write_text(original.replace(line, "    return 2.0 * (table[k] * (1.0 - w) + table[k + 1] * w)\n"))
-    assert run() == pytest.approx(3.0 - 0.01 * 30.0)
+    helper.write_text(original.replace(line, "    return 1.5 * t0, t1, q00, q01, q11\n"))
+    assert run() == pytest.approx(1.5 * before)
     helper.write_text(original)
-    assert run() == pytest.approx(2.85)
+    assert run() == before
