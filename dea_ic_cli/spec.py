@@ -13,6 +13,7 @@ import dataclasses
 import hashlib
 import math
 import re
+import stat
 import types
 import typing
 from dataclasses import dataclass, field
@@ -996,11 +997,15 @@ def load_spec(path: str | Path) -> LoadedSpec:
     """Read, parse and validate a spec file, including the files it refers to (a CSV force)."""
     path = Path(path)
     try:
-        size = path.stat().st_size
-        if size > MAX_SPEC_BYTES:
-            raise SpecError(f"{path}: the spec file has {size} bytes; allowed: at most {MAX_SPEC_BYTES} "
-                            f"(use a CSV force for long recordings)")
-        text = path.read_text(encoding="utf-8")
+        st = path.stat()
+        if not stat.S_ISREG(st.st_mode):  # a directory, a device (/dev/zero), a pipe: never read
+            raise SpecError(f"{path}: cannot read the spec file (not a regular file); allowed: a YAML file")
+        with path.open("rb") as fh:  # bounded read: a file that grows while it is read stops at the limit
+            data = fh.read(MAX_SPEC_BYTES + 1)
+        if len(data) > MAX_SPEC_BYTES:
+            raise SpecError(f"{path}: the spec file has more than {MAX_SPEC_BYTES} bytes; allowed: at most "
+                            f"{MAX_SPEC_BYTES} (use a CSV force for long recordings)")
+        text = data.decode("utf-8")
     except FileNotFoundError:
         raise SpecError(f"{path}: no such spec file") from None
     except (OSError, UnicodeDecodeError) as exc:

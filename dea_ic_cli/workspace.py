@@ -352,7 +352,16 @@ def experiment_for_spec(loaded: LoadedSpec, out: Path) -> Experiment:
     results = out / loaded.spec.name
     if os.path.dirname(os.path.abspath(results)) != os.path.abspath(out) or not loaded.spec.name:
         raise UsageError(f"name: {loaded.spec.name!r} would put results outside {out}/; allowed: a plain folder name")
+    _refuse_link(results, out)
     return Experiment(loaded.path.resolve() if loaded.path else None, results)
+
+
+def _refuse_link(results: Path, out: Path) -> None:
+    """An experiment folder under ``out`` is a real folder: a symbolic link there would send every
+    result (and the removal of stale temporary files) wherever it points, outside ``out``."""
+    if results.is_symlink():
+        raise UsageError(f"{results} is a symbolic link (to {os.readlink(results)}); allowed: a folder, or "
+                         f"nothing, at {out}/{results.name} (remove the link, or choose another --out)")
 
 
 def set_current(exp: Experiment, out: Path) -> None:
@@ -388,6 +397,7 @@ def resolve_target(target: str | None, out: Path) -> Experiment:
         return experiment_for_spec(loaded, out)
     named = Path(out) / target
     if p.name == target and named.is_dir():
+        _refuse_link(named, Path(out))
         return Experiment(_spec_of_results(named), named)
     raise UsageError(f"{target}: neither a spec file, a results folder nor an experiment under {out}/")
 

@@ -8,7 +8,7 @@ import sys
 
 import h5py
 import pytest
-from conftest import FAST_DESIGN, run_cli, write_spec
+from conftest import DESIGNED_SPEC, FAST_DESIGN, run_cli, write_spec
 
 SHORT_RUN = "simulation: {duration_s: 1.5, warmup_s: 0.5}\n"
 WINDOW_FORCE = "force: {kind: sine, frequency_hz: 1.0, mean_N: 0.04, amplitude_N: 0.02}\n"
@@ -397,3 +397,23 @@ def test_the_ideal_run_line_does_not_report_a_sensing_error(tmp_path):
     assert res.code == 0, res.err
     ideal = [ln for ln in res.out.splitlines() if "RMS e_i" in ln]
     assert ideal and "y measured (ideal mode)" in ideal[0] and "sensing RMS" not in ideal[0], res.out
+
+
+def test_a_symbolic_link_where_the_experiment_folder_goes_is_refused(tmp_path):
+    """`ln -s ../outside r/lin`: design, simulate, report and batch refuse it (exit 2, naming the
+    link) and write nothing through it."""
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "lin").symlink_to(outside)
+    write_spec(tmp_path, "lin", DESIGNED_SPEC)
+    (tmp_path / "specs").mkdir()
+    write_spec(tmp_path / "specs", "lin", DESIGNED_SPEC)
+    for args in (["design", "lin.yaml", "--out", "r"], ["simulate", "lin.yaml", "--out", "r"],
+                 ["report", "lin", "--out", "r"]):
+        res = run_cli(args, tmp_path)
+        assert res.code == 2, (args, res.err)
+        assert res.err.strip().startswith("error: r/lin is a symbolic link (to "), (args, res.err)
+    res = run_cli(["batch", "specs", "--out", "r", "--jobs", "1"], tmp_path)
+    assert res.code == 7 and "[exit 2] r/lin is a symbolic link" in res.out, res.out  # the spec's row
+    assert list(outside.iterdir()) == []

@@ -7,10 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_cli
 
 from dea_ic_cli.errors import SpecError
 from dea_ic_cli.model.build import plant_from_spec, profile_from_spec, weight_matrix
-from dea_ic_cli.spec import load_spec, parse_spec
+from dea_ic_cli.spec import MAX_SPEC_BYTES, load_spec, parse_spec
 
 SPECS = sorted((Path(__file__).resolve().parents[1] / "specs").glob("*.yaml"))
 
@@ -385,6 +386,20 @@ def test_spec_files_that_cannot_be_read(tmp_path):
     (tmp_path / "latin1.yaml").write_bytes(b"description: caf\xe9\n")
     with pytest.raises(SpecError, match=r"cannot read the spec file"):
         load_spec(tmp_path / "latin1.yaml")
+    if Path("/dev/zero").exists():  # a device reports size 0 and never ends: refused before any read
+        with pytest.raises(SpecError, match=r"^/dev/zero: cannot read the spec file \(not a regular file\)"):
+            load_spec("/dev/zero")
+    (tmp_path / "big.yaml").write_bytes(b"#" * (MAX_SPEC_BYTES + 1))
+    with pytest.raises(SpecError, match=rf"^{tmp_path}/big\.yaml: the spec file has more than {MAX_SPEC_BYTES} bytes"):
+        load_spec(tmp_path / "big.yaml")
+
+
+def test_validate_of_a_device_exits_2_at_once(tmp_path):
+    if not Path("/dev/zero").exists():
+        pytest.skip("no /dev/zero here")
+    res = run_cli(["validate", "/dev/zero"], tmp_path)
+    assert res.code == 2 and res.err.strip() == ("error: /dev/zero: cannot read the spec file (not a regular file); "
+                                                 "allowed: a YAML file")
 
 
 def test_weight_matrix_rules():
