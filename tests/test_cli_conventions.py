@@ -51,23 +51,22 @@ def designed_dir(tmp_path_factory):
 @pytest.mark.slow
 def test_every_command_that_reports_has_json(designed_dir):
     d = designed_dir
+    docs = {}
     for args in (["validate", "lin.yaml"], ["statics", "lin.yaml"], ["design", "lin.yaml"],
                  ["verify", "results/lin/design.h5"], ["simulate"], ["report"]):
         res = run_cli(args + ["--json"], d)
         assert res.code == 0, (args, res.err)
-        doc = _json(res)
+        doc = docs[args[0]] = _json(res)
         assert doc["command"] == args[0] and "error" not in doc, args
-    doc = _json(run_cli(["simulate", "--json"], d))
-    run = doc["experiments"][0]["runs"]["ideal"]
+    run = docs["simulate"]["experiments"][0]["runs"]["ideal"]
     assert run["status"] == "completed" and run["metrics"]["rms_e_i_mm"] > 0
-    assert doc["experiments"][0]["traces_file"] == "results/lin/traces.h5"  # relative, as printed
-    assert (doc["experiments"][0]["storage_dtype"], doc["experiments"][0]["storage_compression"]) == ("float64", "gzip")
-    doc = _json(run_cli(["report", "--json"], d))
-    assert "results/lin/figures/run_lin.png" in doc["experiments"][0]["figures"]
-    doc = _json(run_cli(["verify", "results/lin/design.h5", "--json"], d))
-    assert doc["passed"] is True and all(c["passed"] for c in doc["checks"])
-    doc = _json(run_cli(["statics", "lin.yaml", "--json"], d))
-    assert doc["inside_usable"] is True and doc["force_windows_N"][0][0] < 0.02 < doc["force_windows_N"][0][1]
+    assert docs["simulate"]["experiments"][0]["traces_file"] == "results/lin/traces.h5"  # relative, as printed
+    assert (docs["simulate"]["experiments"][0]["storage_dtype"],
+            docs["simulate"]["experiments"][0]["storage_compression"]) == ("float64", "gzip")
+    assert "results/lin/figures/run_lin.png" in docs["report"]["experiments"][0]["figures"]
+    assert docs["verify"]["passed"] is True and all(c["passed"] for c in docs["verify"]["checks"])
+    statics = docs["statics"]
+    assert statics["inside_usable"] is True and statics["force_windows_N"][0][0] < 0.02 < statics["force_windows_N"][0][1]
 
 
 @pytest.mark.parametrize("args, spec_text, code, kind", [
