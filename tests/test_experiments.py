@@ -21,7 +21,9 @@ from dea_ic_cli.cli import app
 from dea_ic_cli.io.hdf5 import read_traces
 
 SPECS = Path(__file__).resolve().parents[1] / "specs"
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
+"""The batch of every shipped spec is built in the first test's setup: about 75 s on a quiet 2-core
+machine, several times that on a loaded one, so this module has a longer limit than the suite's."""
 STORAGE_DECIMATION = 20
 
 SINE = ("fig8a", "fig8c", "fig9a", "fig9c", "identified")
