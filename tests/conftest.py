@@ -172,25 +172,13 @@ def infeasible():
 
 @pytest.fixture(scope="session")
 def dask_scheduler():
-    """The address of one local Dask cluster (2 worker processes, as the studies start themselves),
+    """The address of one local Dask cluster (2 worker processes, started as a study starts its own),
     shared by every study test that does not test the cluster's own start-up, shutdown or worker
-    deaths: those pass ``--scheduler`` and skip a cluster start each.  On loopback; its HTTP server
-    (which Dask starts even without a dashboard) on a free port, so that two test processes with a
-    cluster each do not compete for 8787."""
-    import logging
+    deaths: those pass ``--scheduler`` and skip a cluster start each."""
+    from dea_ic_cli.studies.executor import StudyExecutor
 
-    import dask
-    from distributed import LocalCluster
-
-    from dea_ic_cli.studies.executor import THREAD_ENV, UNSET_PRE_SPAWN
-
-    with dask.config.set({f"distributed.nanny.pre-spawn-environ.{k}": None for k in UNSET_PRE_SPAWN}):
-        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR, env=dict(THREAD_ENV))
-    try:
-        yield cluster.scheduler_address
-    finally:
-        cluster.close(timeout=10)
+    with StudyExecutor(None, 2) as ex:
+        yield ex.cluster.scheduler_address
 
 
 def assert_same(a, b, where: str = "") -> None:

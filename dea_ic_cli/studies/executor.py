@@ -43,6 +43,11 @@ CONNECT_TIMEOUT_S = 10.0
 CLOSE_TIMEOUT_S = 5.0
 """How long the local cluster may take to close its workers before they are killed."""
 
+LOCAL_HTTP_ADDRESS = "127.0.0.1:0"
+"""Where the local scheduler's HTTP server listens: Dask starts it even with ``dashboard_address=None``
+(and, without bokeh, serves no dashboard), on port 8787; a free port on loopback keeps it off the
+network, and two studies at once no longer warn that 8787 is taken."""
+
 WORKER_START_TIMEOUT_S = 120.0
 """How long the local workers may take to start (spawned interpreters importing Dask)."""
 
@@ -127,7 +132,7 @@ class StudyExecutor:
                 unset = {f"distributed.nanny.pre-spawn-environ.{k}": None for k in UNSET_PRE_SPAWN}
                 with dask.config.set(unset):
                     self.cluster = LocalCluster(n_workers=self.n_workers, threads_per_worker=1, processes=True,
-                                                dashboard_address=None, silence_logs=logging.ERROR,
+                                                dashboard_address=LOCAL_HTTP_ADDRESS, silence_logs=logging.ERROR,
                                                 env=dict(THREAD_ENV))
                 self.client = Client(self.cluster)
                 self.client.wait_for_workers(self.n_workers, timeout=WORKER_START_TIMEOUT_S)
