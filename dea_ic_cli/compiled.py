@@ -1,8 +1,10 @@
 """numba compilation of the core's kernels, with an on-disk cache that cannot go stale.
 
-numba's own cache (``njit(cache=True)``) checks only the file that defines each compiled function:
-a kernel of ``sim/stages.py`` that inlines ``interp_uniform`` of ``sensing/selfsensing.py`` keeps
-running its old machine code after an edit of that helper, and even after the edit is reverted.
+numba's own cache (``njit(cache=True)``) keys on the file that defines each compiled function; in
+numba 0.68 an edit of a helper it calls directly was seen, one a call further was not:
+``sim/stages.py::sensing_tick`` inlines
+``estimator_step`` (``sensing/selfsensing.py``), which inlines ``rls_update_2`` (``sensing/rls.py``),
+and after an edit of that helper the old machine code kept running, even after a revert.
 Here every compiled function of the package is cached in a directory named by a hash of all
 the source a kernel can compile in (:func:`kernel_code_version`: the core packages, the few edge
 modules with a kernel of their own, and this module).  Any change to any of those files selects a
