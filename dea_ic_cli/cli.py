@@ -465,10 +465,14 @@ def report(out: Output, targets: list[str] | None = TARGETS_ARG,
                                                help="Instead: one figure of the runs of every target, like the "
                                                     "paper's Fig. 8 (a)-(d), written to FILE."),
            force: bool = typer.Option(False, "--force", help="Report even if the results are stale."),
+           redraw: bool = typer.Option(False, "--redraw", help="Draw every figure again, also those up to date."),
            truth: Truth = typer.Option(Truth.nominal, "--truth",
                                        help="worst-case: the run figures of traces.worst-case.h5 (written by "
                                             "'simulate --truth worst-case') into figures/worst-case/.")):
     """Write the figures from design.h5 and traces.h5; never recomputes.
+
+    A set of figures (design, runs) already drawn from the same results, in the same format and
+    size by the same code, is kept as it is (listed 'up to date'); --redraw draws it again.
 
     Example: dea-ic report results/fig8a --format pdf --size double
 
@@ -493,13 +497,14 @@ def report(out: Output, targets: list[str] | None = TARGETS_ARG,
         out.line(f"experiment: {exp.name}" + (" (current)" if is_current else ""))
         with _lock(out, exp, "report"), out.progress() as bar:
             task = bar.task(f"{exp.name} figures", total=2, unit="sets")
-            res = report_step(exp, force, fmt=fmt.value, size=size.value, on_set=task.advance, truth=truth.value)
+            res = report_step(exp, force, fmt=fmt.value, size=size.value, on_set=task.advance, truth=truth.value,
+                              redraw=redraw)
         for n in res.notes:
             out.note(n)
         traces = exp.traces_path_for(truth.value)
         done.append({"name": exp.name, "figures": [out.path(p) for p in res.paths], "truth": truth.value,
-                     "traces_file": out.path(traces)})
-        out.lines(f"  {out.path(p)}" for p in res.paths)
+                     "up_to_date": [out.path(p) for p in res.kept], "traces_file": out.path(traces)})
+        out.lines(f"  {out.path(p)}" + (" (up to date)" if p in res.kept else "") for p in res.paths)
         out.line(f"  {out.path(traces)} (the traces and the design they used, written by simulate)")
 
 

@@ -47,7 +47,9 @@ from .workspace import atomic_write_text
 MANIFEST_FILE = "manifest.json"
 MANIFEST_FORMAT = "dea-ic/manifest"
 MANIFEST_VERSION = 1
-STEPS = ("design", "simulate", "report", "simulate.worst-case", "report.worst-case")
+STEPS = ("design", "simulate", "report", "report.design", "report.runs", "simulate.worst-case", "report.worst-case")
+"""The steps of the manifest; ``report.design`` and ``report.runs`` are the two figure sets of
+``report`` (each redrawn only when its own inputs changed)."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -224,6 +226,13 @@ def simulation_key(inputs: SpecIdentity, design_sha256: str, modes: Iterable[str
 def report_key(design_sha256: str, simulation: str) -> str:
     """Identity of the figures: the design they show (design.h5) and the simulation they draw."""
     return sha256_text(f"report|{design_sha256}|{simulation}")
+
+
+def figure_set_key(figure_set: str, source: str, style: str, code: str) -> str:
+    """Identity of one set of figures: what it is drawn from (the design's content hash for the
+    design figures, :func:`report_key` for the run figures), the file format and size, and the code
+    version that draws it."""
+    return sha256_text(f"figures|{figure_set}|{source}|{style}|{code}")
 
 
 # ---------------------------------------------------------------------------------------------

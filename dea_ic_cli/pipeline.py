@@ -24,10 +24,13 @@ from .identity import (
     SpecIdentity,
     check_design_for_spec,
     check_traces_for_design,
+    figure_set_key,
     record_step,
+    recorded_outputs,
     report_key,
     simulation_key,
     spec_identity,
+    step_is_current,
 )
 from .resources import check_run_memory
 from .spec import LoadedSpec, load_spec, parse_spec
@@ -466,6 +469,8 @@ class ReportOutcome:
     exp: Experiment
     paths: list[Path]
     notes: list[str] = field(default_factory=list)
+    kept: list[Path] = field(default_factory=list)
+    """The figures of ``paths`` that were up to date and not drawn again."""
 
 
 def _stored_results(exp: Experiment, force: bool, need_traces: bool = True, truth: str = "nominal"):
@@ -496,20 +501,38 @@ def _stored_results(exp: Experiment, force: bool, need_traces: bool = True, trut
     return df, tf, notes
 
 
+def _figure_set(exp: Experiment, step: str, key: str, draw: Callable[[], list[Path]], redraw: bool,
+                outcome: ReportOutcome) -> None:
+    """Draw one set of figures unless the manifest records it drawn from ``key`` with every file
+    intact (then its files are listed as kept); record what was drawn."""
+    if not redraw and step_is_current(exp.results_dir, step, key) is None:
+        kept = recorded_outputs(exp.results_dir, step)
+        outcome.paths += kept
+        outcome.kept += kept
+        return
+    paths = [Path(p) for p in draw()]
+    record_step(exp.results_dir, step, key, paths)
+    outcome.paths += paths
+
+
 def report_step(exp: Experiment, force: bool = False, fmt: str = "png", size: str = "screen",
-                on_set=None, truth: str = "nominal") -> ReportOutcome:
+                on_set=None, truth: str = "nominal", redraw: bool = False) -> ReportOutcome:
     """Figures from the stored results only (never recomputes): design figures from design.h5,
     run figures from traces.h5 (the deliverable, written by simulate).
 
     Every check (staleness, damaged files) runs before the first figure is written.  ``fmt``
     (png, pdf, svg) and ``size`` (screen, single, double: :class:`~dea_ic_cli.io.figures.FigureStyle`)
-    choose the files; ``on_set()`` is called after each of the two sets of figures.  ``truth``
-    'worst-case' draws the run figures of traces.worst-case.h5 into figures/worst-case/ (the
-    design figures are the nominal report's).
+    choose the files; ``on_set()`` is called after each of the two sets of figures.  A set whose
+    inputs, style and code version are those it was drawn from, with its files as written, is not
+    drawn again (``ReportOutcome.kept``) unless ``redraw``.  ``truth`` 'worst-case' draws the run
+    figures of traces.worst-case.h5 into figures/worst-case/ (the design figures are the nominal
+    report's).
     """
     from .io.figures import FigureStyle, design_figures, simulation_figures
+    from .provenance import code_version
 
     style = FigureStyle(size=size, fmt=fmt)
+    look = f"{fmt}|{size}"
     if truth != "nominal":  # the runs on another truth: their figures only, in figures/<truth>/
         df, tf, notes = _stored_results(exp, force, truth=truth)
         paths = list(simulation_figures(tf.design, tf.runs, tf.metrics, tf.name, exp.figures_dir_for(truth), style))
@@ -519,18 +542,23 @@ def report_step(exp: Experiment, force: bool = False, fmt: str = "png", size: st
         record_step(exp.results_dir, f"report.{truth}", report_key(df.design_sha256, sim_key), paths)
         return ReportOutcome(exp, [Path(p) for p in paths], notes)
     df, tf, notes = _stored_results(exp, force, need_traces=False)
-    paths = list(design_figures(df.design, df.name, exp.figures_dir, style))
+    outcome = ReportOutcome(exp, [], notes)
+    _figure_set(exp, "report.design", figure_set_key("design", df.design_sha256, look, code_version()),
+                lambda: design_figures(df.design, df.name, exp.figures_dir, style), redraw, outcome)
     if on_set is not None:
         on_set()
     if tf is None:
         raise UsageError(f"{exp.name}: design figures written to {exp.figures_dir}, but there is no traces.h5: "
                          f"run 'dea-ic simulate' first for the traces and the run figures")
-    paths += list(simulation_figures(tf.design, tf.runs, tf.metrics, tf.name, exp.figures_dir, style))
+    sim_key = simulation_key(tf.inputs, tf.design_sha256, list(tf.runs), tf.storage_compression)
+    key = report_key(df.design_sha256, sim_key)
+    _figure_set(exp, "report.runs", figure_set_key("runs", key, look, code_version()),
+                lambda: simulation_figures(tf.design, tf.runs, tf.metrics, tf.name, exp.figures_dir, style),
+                redraw, outcome)
     if on_set is not None:
         on_set()
-    sim_key = simulation_key(tf.inputs, tf.design_sha256, list(tf.runs), tf.storage_compression)
-    record_step(exp.results_dir, "report", report_key(df.design_sha256, sim_key), paths)
-    return ReportOutcome(exp, [Path(p) for p in paths], notes)
+    record_step(exp.results_dir, "report", key, outcome.paths)
+    return outcome
 
 
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg")

@@ -38,6 +38,13 @@ QUICK_RUN = ("simulation: {duration_s: 1.0, warmup_s: 0.3, modes: [ideal]}\n"
              "force: {kind: sine, frequency_hz: 1.0, mean_N: 0.04, amplitude_N: 0.02}\n")
 """One second of the ideal run on a 1 Hz sine inside the k* = 0.2 N/mm window: ~0.1 s to simulate."""
 
+COMPLETE_SPEC = ("design: {grid_points: 12, y_min_mm: 2.2, y_max_mm: 3.2}\n"
+                 "simulation: {duration_s: 0.6, warmup_s: 0.2, modes: [ideal, rig]}\n"
+                 "force: {kind: sine, frequency_hz: 2.0, mean_N: 0.04, amplitude_N: 0.02}\n"
+                 "profile: {k_star_N_per_mm: 0.2}\n")
+"""Both runs of the 0.2 N/mm spring for 0.6 s: real results with every group and figure the CLI
+writes (design.h5 ~0.2 MB, traces.h5 ~2.5 MB); the ``complete_results`` fixture."""
+
 # -- synthetic traces ----------------------------------------------------------------------------
 SYNTH_RATE_HZ = 2000.0
 SYNTH_DURATION_S = 4.0
@@ -168,6 +175,29 @@ def infeasible():
 
     ls = parse_spec(INFEASIBLE_SPEC)
     return ls, design_from_spec(ls), spec_identity(ls, code_version="code-1")
+
+
+@pytest.fixture(scope="session")
+def complete_results(tmp_path_factory) -> Path:
+    """A folder with q.yaml (COMPLETE_SPEC) and its complete results (design, simulate, report),
+    made once per test run: under pytest-xdist the first worker to ask makes it, under a lock, in
+    the run's common temporary folder and the others use it.  Read-only: copy it before a change."""
+    import fcntl
+
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent  # the folder every worker's own temporary folder is in
+    d = root / "complete-results"
+    with open(root / "complete-results.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (root / "complete-results.done").exists():
+            d.mkdir(exist_ok=True)
+            (d / "q.yaml").write_text(COMPLETE_SPEC)
+            for cmd in (["design", "q.yaml"], ["simulate", "q.yaml"], ["report", "q.yaml"]):
+                res = run_cli(cmd, d)
+                assert res.code == 0, (cmd, res.err)
+            (root / "complete-results.done").touch()
+    return d
 
 
 @pytest.fixture(scope="session")

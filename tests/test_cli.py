@@ -122,11 +122,19 @@ def test_three_command_flow_and_stale_chain(tmp_path):
         assert h5["runs/rig/signals/y"].attrs["units"] == "mm"
         assert h5.attrs["stale_chain"] == ""
 
-    # designing identical inputs again gives the same design content: the traces stay valid
+    # designing identical inputs again gives the same design content: the traces stay valid, and
+    # so do the figures (none is drawn again)
     res = run_cli(["design", str(spec)], tmp_path)
     assert res.code == 0, res.err
     res = run_cli(["report"], tmp_path)
     assert res.code == 0, res.err
+    assert _figure_lines(res.out) == {p: True for p in pngs}
+    # an altered figure: its set (the run figures) is drawn again, the design figures are kept
+    (out / "figures" / "sensing_flow.png").write_bytes(b"edited")
+    res = run_cli(["report"], tmp_path)
+    assert res.code == 0, res.err
+    assert _figure_lines(res.out) == {p: not p.endswith("_flow.png") for p in pngs}
+    assert (out / "figures" / "sensing_flow.png").read_bytes().startswith(b"\x89PNG")
 
     # a comment-only edit of the spec changes nothing the design depends on
     spec.write_text("# tuned on the bench\n" + spec.read_text().replace("{k_star_N_per_mm: 0.2}",
@@ -157,6 +165,13 @@ def test_three_command_flow_and_stale_chain(tmp_path):
         assert "changed after its design" in h5.attrs["stale_chain"]
     res = run_cli(["report", "--force"], tmp_path)
     assert res.code == 0, res.err
+    assert _figure_lines(res.out) == {p: False for p in pngs}  # another design, other runs: all drawn
+
+
+def _figure_lines(out: str) -> dict[str, bool]:
+    """Figure name -> whether report kept it as up to date, from report's lines."""
+    lines = [ln.split() for ln in out.splitlines() if "/figures/" in ln]
+    return {ln[0].rsplit("/", 1)[1]: ln[1:] == ["(up", "to", "date)"] for ln in lines}
 
 
 @pytest.mark.slow

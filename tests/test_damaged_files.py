@@ -23,7 +23,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from conftest import run_cli
+from conftest import COMPLETE_SPEC, run_cli
 
 from dea_ic_cli.identity import content_sha256
 from dea_ic_cli.io import mapper
@@ -31,24 +31,9 @@ from dea_ic_cli.io.hdf5 import DesignFile
 
 pytestmark = pytest.mark.slow
 
-SPEC = ("design: {grid_points: 12, y_min_mm: 2.2, y_max_mm: 3.2}\n"
-        "simulation: {duration_s: 0.6, warmup_s: 0.2, modes: [ideal, rig]}\n"
-        "force: {kind: sine, frequency_hz: 2.0, mean_N: 0.04, amplitude_N: 0.02}\n"
-        "profile: {k_star_N_per_mm: 0.2}\n")
-"""Both runs of the 0.2 N/mm spring, 0.6 s: real files with every group the CLI writes."""
+SPEC = COMPLETE_SPEC
 
 DESIGN, TRACES = "results/q/design.h5", "results/q/traces.h5"
-
-
-@pytest.fixture(scope="module")
-def base(tmp_path_factory) -> Path:
-    """A folder with q.yaml and its results: design.h5, traces.h5, figures, manifest."""
-    d = tmp_path_factory.mktemp("damaged")
-    (d / "q.yaml").write_text(SPEC)
-    for cmd in (["design", "q.yaml"], ["simulate", "q.yaml"], ["report", "q.yaml"]):
-        res = run_cli(cmd, d)
-        assert res.code == 0, (cmd, res.err)
-    return d
 
 
 # -- mutations ------------------------------------------------------------------------------------
@@ -354,9 +339,9 @@ def _figures(folder: Path) -> dict[str, bytes]:
 
 
 @pytest.mark.parametrize("case", CASES, ids=[f"{'design' if c.file == DESIGN else 'traces'}: {c.id}" for c in CASES])
-def test_a_damaged_file_is_one_line_and_its_exit_code(base, tmp_path, case):
+def test_a_damaged_file_is_one_line_and_its_exit_code(complete_results, tmp_path, case):
     work = tmp_path / "w"
-    shutil.copytree(base, work)
+    shutil.copytree(complete_results, work)
     case.mutate(work / case.file)
     figures = _figures(work)
     for command, args in _commands(case).items():
@@ -385,13 +370,13 @@ def test_the_table_is_as_large_as_the_issue_asks():
     assert len(CASES) >= 60 and len({(c.file, c.id) for c in CASES}) == len(CASES)
 
 
-def test_a_file_of_other_code_that_does_not_read_says_so(base, tmp_path):
+def test_a_file_of_other_code_that_does_not_read_says_so(complete_results, tmp_path):
     """A design.h5 whose recorded code version is not this one's and that fails to read (here: its
     content hash no longer covers what it holds, as after a later dea-ic stores more) names the
     code that wrote it instead of calling it damaged; the same damage under this code's version
     stays 'damaged'."""
     work = tmp_path / "w"
-    shutil.copytree(base, work)
+    shutil.copytree(complete_results, work)
     path = work / DESIGN
     with h5py.File(path, "a") as f:
         f.attrs["design_sha256"] = "0" * 64

@@ -27,34 +27,19 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, run_cli
+from conftest import COMPLETE_SPEC, ROOT, run_cli
 
 from dea_ic_cli.io import hdf5
 
-SPEC = ("design: {grid_points: 12, y_min_mm: 2.2, y_max_mm: 3.2}\n"
-        "simulation: {duration_s: 0.6, warmup_s: 0.2, modes: [ideal, rig]}\n"
-        "force: {kind: sine, frequency_hz: 2.0, mean_N: 0.04, amplitude_N: 0.02}\n"
-        "profile: {k_star_N_per_mm: 0.2}\n")
-"""Both runs of the 0.2 N/mm spring for 0.6 s: design.h5 ~0.2 MB, traces.h5 ~2.5 MB."""
+SPEC = COMPLETE_SPEC
 
 WRITE_FAILED = 8
 
 
-@pytest.fixture(scope="module")
-def base(tmp_path_factory) -> Path:
-    """A folder with q.yaml and its complete results (design, simulate, report)."""
-    d = tmp_path_factory.mktemp("faults")
-    (d / "q.yaml").write_text(SPEC)
-    for cmd in (["design", "q.yaml"], ["simulate", "q.yaml"], ["report", "q.yaml"]):
-        res = run_cli(cmd, d)
-        assert res.code == 0, (cmd, res.err)
-    return d
-
-
 @pytest.fixture
-def work(base, tmp_path) -> Path:
+def work(complete_results, tmp_path) -> Path:
     w = tmp_path / "w"
-    shutil.copytree(base, w)
+    shutil.copytree(complete_results, w)
     return w
 
 
@@ -120,7 +105,7 @@ def test_injected_enospc_in_the_png_writer(work, monkeypatch):
 
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", savefig)
     manifest = (work / "results/q/manifest.json").read_bytes()
-    res = run_cli(["report", "q.yaml"], work)
+    res = run_cli(["report", "q.yaml", "--redraw"], work)  # the figures are up to date: drawn again
     assert res.code == WRITE_FAILED
     assert one_error_line(res.err).startswith(f"error: cannot write {Path(calls[2]).parent}/")
     assert temp_files(work) == []
@@ -206,7 +191,7 @@ def _chmod_denies(folder: Path) -> bool:
     return False
 
 
-@pytest.mark.parametrize("command", [["design", "q.yaml"], ["simulate", "q.yaml"], ["report", "q.yaml"]])
+@pytest.mark.parametrize("command", [["design", "q.yaml"], ["simulate", "q.yaml"], ["report", "q.yaml", "--redraw"]])
 def test_a_results_folder_without_write_permission(work, command):
     if not _chmod_denies(work):
         pytest.skip("chmod does not deny writing here (running as root): permission denied cannot be provoked")
@@ -235,7 +220,7 @@ def _cli_subprocess(args: list[str], cwd: Path, fsize_limit: int | None = None) 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("command, limit", [(["design", "q.yaml"], 64 * 1024), (["simulate", "q.yaml"], 1 << 20),
-                                            (["report", "q.yaml"], 128 * 1024)])
+                                            (["report", "q.yaml", "--redraw"], 128 * 1024)])
 def test_a_file_size_limit(work, command, limit):
     """RLIMIT_FSIZE makes the kernel refuse the write (EFBIG), as a full disk does (ENOSPC)."""
     before = snapshot(work / "results")
@@ -251,7 +236,7 @@ mount -t tmpfs -o size=8m tmpfs "$MNT"
 cp -r "$WORK"/. "$MNT"/
 cd "$MNT"
 {prepare}
-for cmd in "design q.yaml" "simulate q.yaml" "report q.yaml" "batch . --force"; do
+for cmd in "design q.yaml" "simulate q.yaml" "report q.yaml --redraw" "batch . --force"; do
   "$PY" -m dea_ic_cli.cli $cmd > "$LOGS/out.txt" 2> "$LOGS/err.txt"
   echo "rc=$? cmd=$cmd"
   sed 's/^/  err: /' "$LOGS/err.txt"
