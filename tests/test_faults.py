@@ -91,19 +91,19 @@ def test_injected_enospc_in_the_hdf5_writer(work, monkeypatch, command, limit, t
 
 
 def test_injected_enospc_in_the_png_writer(work, monkeypatch):
-    import matplotlib.figure
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-    real = matplotlib.figure.Figure.savefig
+    real = FigureCanvasAgg.print_png
     calls = []
 
-    def savefig(self, fname, *a, **kw):
+    def print_png(self, fname, *a, **kw):
         calls.append(fname)
         if len(calls) == 3:  # two figures are written, the third meets a full disk half-way
             Path(fname).write_bytes(b"\x89PNG partial")
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         return real(self, fname, *a, **kw)
 
-    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", savefig)
+    monkeypatch.setattr(FigureCanvasAgg, "print_png", print_png)
     manifest = (work / "results/q/manifest.json").read_bytes()
     res = run_cli(["report", "q.yaml", "--redraw"], work)  # the figures are up to date: drawn again
     assert res.code == WRITE_FAILED
