@@ -38,7 +38,9 @@ DESIGN_STATUS_TEXT = {"designed": "DESIGNED and verified", "infeasible": "INFEAS
 
 
 def checks_data(checks) -> list[dict[str, Any]]:
-    return [dataclasses.asdict(c) for c in checks]
+    from .design.checks import data
+
+    return [data(c) for c in checks]
 
 
 def uncertain_worst(v):

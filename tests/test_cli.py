@@ -62,7 +62,8 @@ def test_design_writes_verified_design_and_json(tmp_path):
     assert summary["status"] == "designed" and len(summary["K"]) == 3
     # 9 of the certificate, 4 of the loop, 3 of the operating point
     assert [c["passed"] for c in summary["checks"]] == [True] * 16
-    assert summary["checks"][-1]["name"].startswith("operating point: static error")
+    assert summary["checks"][-1]["kind"] == "op_static_error"
+    assert summary["checks"][-1]["name"].startswith("operating point: static error")  # the kind's label
     f = tmp_path / "results" / "lin" / "design.h5"
     with h5py.File(f) as h5:
         assert h5["design/K"].attrs["units"] == "kV^2 per unit of each x_m entry (K_element_units)"
@@ -385,8 +386,7 @@ def test_a_domain_too_wide_is_never_reported_as_designed(tmp_path):
     summary = json.loads(res.out)
     assert summary["status"] == "verification_failed" and summary["K"] is None
     assert len(summary["K_candidate"]) == 3
-    failed = [c["name"] for c in summary["checks"] if not c["passed"]]
-    assert any(n.startswith("self-sensed rig loop slowest decay") for n in failed)
+    assert "rig_decay" in [c["kind"] for c in summary["checks"] if not c["passed"]]
     assert "Binding:" in summary["advice"] and "narrow the design domain" in summary["advice"]
     ws = summary["weight_search"]  # tried, nothing passed: the design fails with what was tried
     assert ws["scale"] is None and ws["candidates"] and not any(c["passed"] for c in ws["candidates"])

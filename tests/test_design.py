@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from dea_ic_cli.design.checks import Kind, find
 from dea_ic_cli.design.synthesis import design_from_spec, model_from_spec, reverify
 from dea_ic_cli.design.verify import K_CERTIFIED_REL_TOL, hinf_norm
 from dea_ic_cli.model.augmented import build_augmented
@@ -99,10 +100,10 @@ def test_verification_rejects_a_tampered_certificate():
     assert ok.passed
     bad = reverify(loaded, replace(cert, Y=-cert.Y, K=-cert.K))
     assert not bad.passed
-    names = {c.name.split(",")[0] for c in bad.failures()}
-    assert "LMI (24) max eigenvalue" in names and "closed-loop spectral abscissa" in names
+    kinds = {c.kind for c in bad.failures()}
+    assert Kind.LMI24 in kinds and Kind.SPECTRAL_ABSCISSA in kinds
     tight = reverify(loaded, replace(cert, gamma=0.5 * d.norm_KW))
-    assert any(c.name.startswith("||K~ W||") for c in tight.failures())
+    assert Kind.GAIN_BOUND in [c.kind for c in tight.failures()]  # and (27), which holds gamma too
 
 
 def test_a_gain_multiplied_by_3_is_not_the_certified_gain():
@@ -111,11 +112,10 @@ def test_a_gain_multiplied_by_3_is_not_the_certified_gain():
     loaded = parse_spec(FAST)
     d = design_from_spec(loaded)
     v = reverify(loaded, replace(d.certificate(), K=3.0 * d.K))
-    failed = [c.name for c in v.failures()]
-    assert failed and failed[0].startswith("K = Y P1^-1 (32)")
-    c32 = next(c for c in v.checks if c.name.startswith("K = Y P1^-1"))
-    assert c32.value == pytest.approx(2.0, rel=1e-9)  # |3K - K| / |K|
-    assert reverify(loaded, d.certificate()).checks[5].value <= K_CERTIFIED_REL_TOL
+    failed = v.failures()
+    assert failed and failed[0].kind is Kind.K32
+    assert failed[0].value == pytest.approx(2.0, rel=1e-9)  # |3K - K| / |K|
+    assert find(reverify(loaded, d.certificate()).checks, Kind.K32).value <= K_CERTIFIED_REL_TOL
 
 
 def test_infeasible_is_a_result_with_advice():

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from dea_ic_cli.declare import declared
+from dea_ic_cli.design.checks import Kind
 from dea_ic_cli.design.integrity import stored_certificate_checks, structural_findings
 from dea_ic_cli.design.synthesis import DesignStatus
 from dea_ic_cli.io import mapper
@@ -25,18 +26,18 @@ def test_a_fresh_design_passes_every_stored_check(designed, infeasible):
 
 
 @pytest.mark.parametrize("change, failing", [
-    (lambda d: dict(K=d.K * 1.01), "K = Y P1^-1 (32)"),
-    (lambda d: dict(K=d.K * 1.01), "stored K~ against K"),
-    (lambda d: dict(K_tilde=d.K_tilde * 1.01), "stored K~ against K"),
-    (lambda d: dict(P1=-d.P1), "P1 min eigenvalue (22)"),
-    (lambda d: dict(Y=d.Y * 1e3), "LMI (24) max eigenvalue, design grid (stored plant)"),
-    (lambda d: dict(gamma=d.norm_KW * 0.5), "||K~ W|| (28)"),
+    (lambda d: dict(K=d.K * 1.01), Kind.K32),
+    (lambda d: dict(K=d.K * 1.01), Kind.K_TILDE),
+    (lambda d: dict(K_tilde=d.K_tilde * 1.01), Kind.K_TILDE),
+    (lambda d: dict(P1=-d.P1), Kind.P1_MIN),
+    (lambda d: dict(Y=d.Y * 1e3), Kind.LMI24),
+    (lambda d: dict(gamma=d.norm_KW * 0.5), Kind.GAIN_BOUND),
 ])
 def test_a_tampered_certificate_fails_its_stored_checks(designed, change, failing):
     _, d, _ = designed
     bad = dataclasses.replace(d, **change(d))
-    failed = [c.name for c in stored_certificate_checks(bad) if not c.passed]
-    assert any(name.startswith(failing) for name in failed), failed
+    failed = [c.kind for c in stored_certificate_checks(bad) if not c.passed]
+    assert failing in failed, failed
 
 
 @pytest.mark.parametrize("change, entry", [

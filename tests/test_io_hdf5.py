@@ -102,7 +102,7 @@ def test_traces_readable_with_plain_h5py_as_documented(designed, traces_path):
         assert f.attrs["format"] == "dea-ic/traces" and f["spec"].attrs["text"] == DESIGNED_SPEC
         np.testing.assert_array_equal(f["design/K"][()], d.K)
         assert f["design"].attrs["status"] == "designed"
-        assert [r["name"].decode() for r in f["design/verification/checks"][()]] == [c.name for c in
+        assert [r["kind"].decode() for r in f["design/verification/checks"][()]] == [c.kind.value for c in
                                                                                      d.verification.checks]
         for mode, run in f["runs"].items():
             y = run["signals/y"]
@@ -322,6 +322,8 @@ def test_docs_list_every_stored_entry():
     spec.loader.exec_module(mod)
     text = (ROOT / "docs" / "hdf5.md").read_text()
     assert mod.render(text) == text, "docs/hdf5.md is out of date: run `make docs`"
+    design = (ROOT / "docs" / "design.md").read_text()
+    assert mod.render_design(design) == design, "docs/design.md's check kinds are out of date: run `make docs`"
     for name in list(SIGNALS) + ["stale_chain", "storage_dtype", "design_sha256", "values_sha256", "checks[where_y_mm]"]:
         assert f"/{name}`" in text or f"/signals/{name}`" in text, name
 

@@ -13,6 +13,7 @@ import yaml
 from scipy.linalg import expm, solve_discrete_lyapunov
 
 from dea_ic_cli.design import norms
+from dea_ic_cli.design.checks import Kind, Scope, find
 from dea_ic_cli.design.loop import RIG, SAMPLED, LoopSettings, build_loop, decay_rates, expm_batch
 from dea_ic_cli.design.synthesis import design_from_spec, model_from_spec
 from dea_ic_cli.model.plant import IdentifiedPlant
@@ -316,8 +317,8 @@ def _run(loaded, gain, mode):
     return tr, compute_metrics(tr, profile, dom, s.simulation.warmup_s, noise)
 
 
-def _check(design, prefix):
-    return next(c for c in design.verification.checks if c.name.startswith(prefix))
+def _check(design, kind):
+    return find(design.verification.checks, kind)
 
 
 @pytest.mark.slow
@@ -330,8 +331,8 @@ def test_a_loop_too_slow_for_its_sampling_fails_the_sampled_check_and_leaves_the
     slow = _spec("fig8d", design={"formulation": "continuous"}, simulation={"control_rate_hz": 400, "duration_s": 6})
     d = design_from_spec(slow)
     assert d.status == "verification_failed" and d.K is None and d.K_candidate is not None
-    assert not _check(d, "sampled-data loop slowest decay").passed
-    assert _check(d, "self-sensed rig loop slowest decay").passed
+    assert not _check(d, Kind.SAMPLED_DECAY).passed
+    assert _check(d, Kind.RIG_DECAY).passed
     assert "too fast for control at 400 Hz" in d.advice and "simulation.control_rate_hz" in d.advice
     tr, _ = _run(slow, d.K_candidate, "ideal")
     assert tr.status in ("left_domain", "diverged")
@@ -355,8 +356,8 @@ def test_the_former_msd_domain_is_too_fast_for_its_sensing_with_one_period_of_de
     old = _spec("fig10a", design={"y_min_mm": 0.7, "y_max_mm": 4.5}, simulation={"control_delay_samples": 1})
     d = design_from_spec(old)
     assert d.status == "verification_failed"
-    assert _check(d, "sampled-data loop slowest decay").passed
-    c = _check(d, "self-sensed rig loop slowest decay")
+    assert _check(d, Kind.SAMPLED_DECAY).passed
+    c = _check(d, Kind.RIG_DECAY)
     assert not c.passed and c.value > 0
     assert "the self-sensing breaks the loop" in d.advice and "too fast for its sensing" in d.advice
     _, bad = _run(old, d.K_candidate, "rig")
@@ -382,7 +383,7 @@ def test_an_own_actuator_with_a_fast_loop_is_caught():
                    design={"y_min_mm": 0.5, "y_max_mm": 5.0, "formulation": "continuous"})
     d = design_from_spec(loaded)  # (formulation auto on this case: tests/test_synthesis_aware.py)
     assert d.status == "verification_failed" and d.K is None
-    c = _check(d, "sampled-data loop slowest decay")
+    c = _check(d, Kind.SAMPLED_DECAY)
     assert not c.passed and math.exp(c.value / loaded.spec.simulation.control_rate_hz) > 1.0  # |z| > 1
     assert float(np.abs(d.verification.poles_dense).max()) > 2e3  # rad/s
     fig8b = design_from_spec(load_spec(SPECS / "fig8b.yaml"))
@@ -401,9 +402,9 @@ def test_uncertainty_finds_the_destabilising_corner():
     v = d.verification
     assert d.status == "verification_failed" and d.K is None
     assert d.weight_search is None  # a frozen loop unstable at a sampled plant: not the weight search's case
-    unc = [c for c in v.checks if "worst of 8 plant samples" in c.name]
-    assert len(unc) == 9  # six frozen-point loop checks and three operating-point checks
-    abscissa = next(c for c in unc if c.name.startswith("continuous closed-loop spectral abscissa"))
+    unc = [c for c in v.checks if c.scope is Scope.BOX_SAMPLES]
+    assert len(unc) == 9 and {c.count for c in unc} == {8}  # six frozen-point loop checks, three operating-point
+    abscissa = find(unc, Kind.SPECTRAL_ABSCISSA)
     assert not abscissa.passed and abscissa.value > 0
     assert v.uncertain_parameter_names == ("F_n_N", "C10_MPa")
     worst = v.uncertain_samples[v.worst_sample]
@@ -413,4 +414,4 @@ def test_uncertainty_finds_the_destabilising_corner():
     assert "worst-case plant: sample" in d.advice and "F_n_N = 0.5" in d.advice
     assert d.worst_statics is not None and "F_n_N = 0.5" in d.worst_plant_label
     # the nominal checks still pass: it is the plant sample that fails
-    assert all(c.passed for c in v.checks if "plant samples" not in c.name)
+    assert all(c.passed for c in v.checks if c.scope is not Scope.BOX_SAMPLES)

@@ -106,9 +106,9 @@ def test_declarations_travel_with_every_value(designed, tmp_path):
         assert h5["statics/equilibria_f0_stable"].dtype == np.bool_
         assert h5["verification/poles_dense"].dtype.kind == "c"
         checks = h5["verification/checks"]
-        assert checks.dtype.names == ("name", "value", "relation", "limit", "passed", "where_y_mm")
+        assert checks.dtype.names == ("kind", "scope", "value", "limit", "count", "where_y_mm")
         assert list(checks.attrs["column_units"])[-1] == "mm"
-        assert checks[()]["passed"].dtype == np.bool_
+        assert checks[()]["count"].dtype.kind == "i"
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,6 @@ softer vertex, solved by hand from the fixed-point equation, fails the static-er
 
 from __future__ import annotations
 
-import dataclasses
 from functools import lru_cache
 from pathlib import Path
 
@@ -21,6 +20,7 @@ import yaml
 from conftest import run_cli
 from scipy.optimize import brentq
 
+from dea_ic_cli.design.checks import Kind, Scope, find
 from dea_ic_cli.design.loop import LoopSettings
 from dea_ic_cli.design.operating import (
     OP_METRICS,
@@ -161,7 +161,7 @@ def test_a_force_range_outside_the_achievable_region_fails_the_nominal_design():
     data["design"]["grid_points"] = 12
     d = design_from_spec(parse_spec(yaml.safe_dump(data)))
     assert d.status == "verification_failed"
-    c = next(c for c in d.verification.checks if c.name.startswith("operating point: headroom"))
+    c = find(d.verification.checks, Kind.OP_HEADROOM)
     assert not c.passed and c.value < 0
     assert d.verification.op_u_rig_kV2[0] < 0  # the lowest force of the range
     assert "noise margin to the actuation range" in d.advice
@@ -179,9 +179,9 @@ def test_the_uncertainty_section_finds_the_capacitance_scale_that_moves_the_equi
     d = design_from_spec(parse_spec(yaml.safe_dump(data)))
     v = d.verification
     assert d.status == "verification_failed"
-    dom = next(c for c in v.checks if c.name.startswith("operating point: true equilibrium") and "worst of" in c.name)
+    dom = find(v.checks, Kind.OP_DOMAIN, scopes=[Scope.BOX_SAMPLES])
     assert not dom.passed and dom.value > 0
-    assert all(c.passed for c in v.checks if "plant samples" not in c.name)  # the nominal design holds
+    assert all(c.passed for c in v.checks if c.scope is not Scope.BOX_SAMPLES)  # the nominal design holds
     i = OP_METRICS.index("op_domain_mm")
     corr = dict(zip(v.uncertain_parameter_names, v.uncertain_op_drivers[i]))
     assert abs(corr["scale:Ce_nF"]) > abs(corr["scale:b21"])
@@ -201,8 +201,7 @@ def test_operating_arrays_round_trip_through_design_h5(tmp_path):
                  "op_u_headroom", "op_static_error_mm"):
         np.testing.assert_array_equal(getattr(v, name), getattr(d.verification, name))
     assert v.u_min_kV2 == d.verification.u_min_kV2 and v.checks == d.verification.checks
-    headroom = next(c for c in v.checks if c.name.startswith("operating point: headroom"))
-    assert dataclasses.asdict(headroom)["relation"] == ">="
+    assert find(v.checks, Kind.OP_HEADROOM).relation == ">="
 
 
 def _fig9d_robust_observer(**design):
@@ -241,11 +240,10 @@ def test_the_observer_offset_on_a_softer_membrane_fails_the_static_error_check()
     d = design_from_spec(loaded)
     v = d.verification
     assert d.status == "verification_failed"
-    failed = [c.name for c in v.failures()]
-    assert failed == ["operating point: static error |e_i| of the rig loop at rest (mm), worst of 4 plant samples"]
+    assert [(c.kind, c.scope, c.count) for c in v.failures()] == [(Kind.OP_STATIC_ERROR, Scope.BOX_SAMPLES, 4)]
     assert "sensing.velocity_estimator: derivative" in d.advice
     assert "the robust design (the LMIs at 4 design plant samples besides the nominal plant)" in d.advice
-    nominal = next(c for c in v.checks if c.name == "operating point: static error |e_i| of the rig loop at rest (mm)")
+    nominal = find(v.checks, Kind.OP_STATIC_ERROR, scopes=[Scope.WHOLE])
     assert nominal.passed and nominal.value < ROOT_TOL_MM
     assert nominal.limit == STATIC_ERROR_MAX_MM == SETTLING_BAND_FLOOR_MM  # the emulation's band floor
     np.testing.assert_array_less(v.op_static_error_mm, ROOT_TOL_MM)
@@ -319,7 +317,7 @@ def test_panel_g_draws_the_static_error_on_a_scale_that_shows_it_against_its_lim
     from dea_ic_cli.io.figures import FigureStyle, _operating_point_panels
 
     v = _fig8a()[3].verification
-    lim = next(c.limit for c in v.checks if c.name.startswith("operating point: static error"))
+    lim = find(v.checks, Kind.OP_STATIC_ERROR).limit
     fig, axs = plt.subplots(1, 3)
     try:
         _operating_point_panels(v, list(axs), dict(color="tab:purple", ls="--"), FigureStyle())

@@ -93,8 +93,6 @@ def test_booleans_are_stored_as_booleans(files):
                     assert r.optional or group not in h5, r.path
                     continue
                 assert isinstance(g.attrs[name], np.bool_), (r.path, type(g.attrs[name]))
-            checks = h5["design/verification/checks"]
-            assert checks.dtype["passed"] == np.bool_
             assert h5["design/statics/equilibria_f0_stable"].dtype == np.bool_
 
 

@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from dea_ic_cli.design.checks import Kind
 from dea_ic_cli.design.conditions import bmi19
 from dea_ic_cli.design.refine import refine_bmi
 from dea_ic_cli.design.synthesis import design_from_spec, grids, model_from_spec, reverify
@@ -45,8 +46,8 @@ def test_the_refined_gain_is_never_worse_and_carries_a_certificate_that_verifies
     assert all(b < a for a, b in zip([r.norm_KW_start] + accepted, accepted))  # monotone
     if r.improved:
         assert d.P12 is not None and d.norm_KW == pytest.approx(accepted[-1], rel=1e-12)
-        names = [c.name for c in d.verification.checks]
-        assert any(n.startswith("BMI (19)") for n in names) and not any("(27)" in n for n in names)
+        kinds = {c.kind for c in d.verification.checks}
+        assert Kind.BMI19 in kinds and Kind.LMI27 not in kinds and Kind.LMI24 not in kinds
         # the certificate re-checks without a solver: (19) with the stored full P, K = Y P1^-1
         again = reverify(loaded, d.certificate())
         assert again.passed and d.certificate().refined
@@ -70,10 +71,10 @@ def test_a_tampered_refined_certificate_fails():
     assert d.refinement.improved
     cert = d.certificate()
     bad = reverify(loaded, replace(cert, Y=-cert.Y, K=-cert.K), uncertainty=False)
-    names = {c.name.split(",")[0] for c in bad.failures()}
-    assert "BMI (19) max eigenvalue" in names and "closed-loop spectral abscissa" in names
+    kinds = {c.kind for c in bad.failures()}
+    assert Kind.BMI19 in kinds and Kind.SPECTRAL_ABSCISSA in kinds
     tight = reverify(loaded, replace(cert, gamma=0.99 * d.norm_KW), uncertainty=False)
-    assert any(c.name.startswith("||K~ W|| (20)") for c in tight.failures())
+    assert Kind.GAIN_BOUND_REFINED in [c.kind for c in tight.failures()]
     # the full P is part of the claim: without P12 the same gain is not certified by (24), (27)
     flat = reverify(loaded, replace(cert, P12=None), uncertainty=False)
     assert not flat.passed

@@ -12,6 +12,7 @@ import pytest
 import yaml
 from conftest import run_cli, write_spec
 
+from dea_ic_cli.design.checks import Kind, Scope
 from dea_ic_cli.design.domain import AUTO_MIN_MARGIN_MM
 from dea_ic_cli.design.loop import LoopSettings
 from dea_ic_cli.design.operating import force_points, operating_points
@@ -146,9 +147,8 @@ def test_a_robust_design_passes_every_check_over_the_box_and_runs_on_the_worst_c
     assert d.design_samples is not None and v.passed and all(c.passed for c in v.checks)
     n = v.uncertain_samples.shape[0]
     assert n == 8  # 4 vertices and 4 space-filling points
-    box_checks = [c for c in v.checks if f"worst of {n} plant samples" in c.name]
-    assert {c.name.split(",")[0] for c in box_checks} >= {
-        "operating point: true equilibrium beyond the design domain (mm)", "self-sensed rig loop slowest decay ln|z|/T (1/s)"}
+    box_checks = [c for c in v.checks if c.scope is Scope.BOX_SAMPLES and c.count == n]
+    assert {c.kind for c in box_checks} >= {Kind.OP_DOMAIN, Kind.RIG_DECAY}
     assert run_cli(["verify", "results/robust/design.h5"], tmp_path).code == 0
 
     res = run_cli(["simulate", "--mode", "rig", "--truth", "worst-case", "--json"], tmp_path)

@@ -13,6 +13,7 @@ import pytest
 import yaml
 from conftest import run_cli, write_spec
 
+from dea_ic_cli.design.checks import Group, Kind, Scope, find, of_group, of_kind
 from dea_ic_cli.design.conditions import lmi_sampled
 from dea_ic_cli.design.loop import LoopSettings, sampled_loop
 from dea_ic_cli.design.synthesis import design_from_spec, model_from_spec
@@ -153,7 +154,7 @@ def test_the_own_actuator_on_a_wide_domain_exits_with_the_reason_and_its_auto_do
     wide = _spec("fig8b", plant=OWN_ACTUATOR, design={"grid_points": 10, "y_min_mm": 0.5, "y_max_mm": 5.0})
     d = design_from_spec(wide)
     assert d.status == "verification_failed" and d.K is None
-    c = next(c for c in d.verification.checks if c.name.startswith("sampled-data loop slowest decay"))
+    c = find(d.verification.checks, Kind.SAMPLED_DECAY)
     assert not c.passed and math.exp(c.value / wide.spec.simulation.control_rate_hz) > 1.0
     assert "failed the sampled-data check" in d.formulation_note and "infeasible" in d.formulation_note
     assert "Formulation (auto)" in d.advice
@@ -165,7 +166,7 @@ def test_the_own_actuator_on_a_wide_domain_exits_with_the_reason_and_its_auto_do
                  force={"low_N": 0.002, "high_N": 0.012})
     a = design_from_spec(auto)
     assert a.designed, a.advice
-    c = next(c for c in a.verification.checks if c.name.startswith("sampled-data loop slowest decay"))
+    c = find(a.verification.checks, Kind.SAMPLED_DECAY)
     assert c.passed and math.exp(c.value / auto.spec.simulation.control_rate_hz) < 1.0
     tr, m = _rig_run(auto, a, duration_s=6.0)
     assert tr.status == "completed" and m.in_domain
@@ -179,8 +180,8 @@ def test_the_sampled_formulation_certifies_a_stable_sampled_loop():
     loaded = _spec("fig8a", design={"grid_points": 10, "formulation": "sampled"})
     d = design_from_spec(loaded)
     assert d.designed and d.formulation == "sampled" and d.Pt is not None, d.advice
-    names = [c.name for c in d.verification.checks if c.name.startswith("sampled-data LMI")]
-    assert len(names) == 2 and all(c.passed for c in d.verification.checks if c.name in names)
+    lmis = of_kind(d.verification.checks, Kind.SAMPLED_LMI)
+    assert [c.scope for c in lmis] == [Scope.DESIGN_GRID, Scope.DENSE_GRID] and all(c.passed for c in lmis)
     plant, profile, shaping = model_from_spec(loaded)
     settings = LoopSettings.from_spec(loaded.spec)
     yd = d.verification.y_dense_mm
@@ -214,17 +215,17 @@ def test_robust_design_passes_the_continuous_loop_over_the_box_that_the_nominal_
                                                        "weight_search": False},
                                      uncertainty={**BOX, "design": "nominal"}))
     assert nominal.status == "verification_failed" and nominal.design_samples is None
-    hinf = next(c for c in nominal.verification.checks if c.name.startswith("continuous H-inf norm f -> z, worst of"))
+    hinf = find(nominal.verification.checks, Kind.HINF, scopes=[Scope.BOX_SAMPLES])
     assert not hinf.passed and hinf.value > 1.0
     loaded = _spec("fig10a", design={"grid_points": 20, "formulation": "continuous", "weight_search": False},
                    uncertainty={**BOX, "design": "robust"})
     d = design_from_spec(loaded)
     assert d.design_samples is not None and d.design_samples.shape == (6, 2)
-    checks = {c.name: c for c in d.verification.checks}
-    assert checks[next(n for n in checks if "design plant samples" in n)].passed
-    box_checks = [c for n, c in checks.items() if "worst of 8 plant samples" in n
-                  and n.startswith(("continuous", "sampled-data"))]
+    checks = d.verification.checks
+    assert find(checks, Kind.LMI24, scopes=[Scope.DESIGN_SAMPLES]).passed
+    box_checks = [c for c in of_group(checks, Group.CONTINUOUS, Group.SAMPLED)
+                  if c.scope is Scope.BOX_SAMPLES and c.count == 8]
     assert len(box_checks) == 4 and all(c.passed for c in box_checks)
     assert d.gamma > nominal.gamma  # the nominal plant is one of the constraints
-    rig = [c for n, c in checks.items() if n.startswith("self-sensed rig loop slowest decay") and "plant samples" in n]
+    rig = of_kind(checks, Kind.RIG_DECAY, scopes=[Scope.BOX_SAMPLES])
     assert rig and not rig[0].passed and d.status == "verification_failed"

@@ -11,6 +11,7 @@ import pytest
 import yaml
 from conftest import DESIGNED_SPEC, run_cli, write_spec
 
+from dea_ic_cli.design.checks import Kind, Scope
 from dea_ic_cli.design.synthesis import design_from_spec
 from dea_ic_cli.design.weights import (
     WEIGHT_FIRST_SCALES,
@@ -42,7 +43,7 @@ def test_the_weight_search_rescues_the_robust_box_whose_rig_loop_fails(tmp_path)
     and --json, and `dea-ic verify` re-runs every check on the stored certificate."""
     off = design_from_spec(parse_spec(_box_text(False)))
     assert off.status == "verification_failed" and off.weight_search is None
-    assert any(c.name.startswith("self-sensed rig loop slowest decay") for c in off.verification.failures())
+    assert Kind.RIG_DECAY in [c.kind for c in off.verification.failures()]
 
     write_spec(tmp_path, "box", _box_text(True))
     res = run_cli(["design", "box.yaml", "--json"], tmp_path)
@@ -180,6 +181,6 @@ def test_a_refined_robust_design_verifies_as_stored():
     loaded = parse_spec(yaml.safe_dump(data, sort_keys=False))
     d = design_from_spec(loaded)
     assert d.designed and d.design_samples is not None
-    assert any("design plant samples" in c.name for c in d.verification.checks)
+    assert any(c.scope is Scope.DESIGN_SAMPLES for c in d.verification.checks)
     again = reverify(loaded, d.certificate())
     assert again.passed, [c.describe() for c in again.failures()]

@@ -25,8 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .checks import Check, Kind, Scope
 from .synthesis import Design, DesignStatus
-from .verify import Check, check_certified_gain, check_gain_bound, inequality_check, lyapunov_checks
+from .verify import check_certified_gain, check_gain_bound, inequality_check, lyapunov_checks
 
 K_TILDE_REL_TOL = 1e-9
 """Relative 2-norm difference allowed between the stored K~ and K mapped to normalised
@@ -123,8 +124,7 @@ def stored_certificate_checks(d: Design) -> tuple[Check, ...]:
     K_tilde = d.normalisation.gain_to_normalised(np.asarray(d.K))
     rel = float(np.linalg.norm(K_tilde - d.K_tilde) / max(np.linalg.norm(d.K_tilde), np.finfo(float).tiny))
     return (check_certified_gain(cert)[0],
-            Check("stored K~ against K in normalised coordinates, relative difference", rel, "<=", K_TILDE_REL_TOL,
-                  bool(rel <= K_TILDE_REL_TOL)),
-            inequality_check(cert, npg, d.y_grid_mm, "design grid (stored plant)")[0],
+            Check(Kind.K_TILDE, Scope.WHOLE, rel, K_TILDE_REL_TOL),
+            inequality_check(cert, npg, d.y_grid_mm, Scope.STORED_GRID)[0],
             *lyapunov_checks(cert, npg),
             check_gain_bound(cert))

@@ -44,6 +44,7 @@ from ..model.shaping import ShapingFilter
 from ..model.statics import Statics, static_analysis
 from ..model.uncertainty import box_from_spec, plant_at, sample_box
 from ..spec import LoadedSpec
+from .checks import Check, Kind, Scope, of_kind
 from .conditions import Normalisation, NormalisedPlant, SampledPlant, norm_KW, normalisation_for
 from .domain import DomainChoice, DomainProblem, choose_domain, desired_core, search_limits, start_domain
 from .frequency import FrequencyResponse, frozen_frequency_response
@@ -51,7 +52,7 @@ from .lmi import INFEASIBLE, SOLVED, Attempt, LmiSolution, solve_lmi
 from .loop import LoopSettings, SampledLoop, sampled_loop
 from .operating import box_equilibria
 from .refine import Refinement, refine_bmi
-from .verify import Certificate, Check, Verification, VerificationSetup, verify_design
+from .verify import Certificate, Verification, VerificationSetup, verify_design
 from .weights import WEIGHT_STATE, WeightSearch, WeightStep, rig_shortfall, scaled_weight, search_weight, triggers_search
 
 log = logging.getLogger(__name__)
@@ -428,7 +429,7 @@ def _synthesise(setup: VerificationSetup, norm0: Normalisation, W: np.ndarray, s
 
 
 def _sampled_failures(ver: Verification) -> list[Check]:
-    return [c for c in ver.failures() if c.name.startswith("sampled-data loop")]
+    return of_kind(ver.failures(), Kind.SAMPLED_DECAY, Kind.SAMPLED_L2)
 
 
 def domain_problem(ctx: ModelContext) -> DomainProblem:
@@ -755,35 +756,33 @@ def _fmt_check(c: Check) -> str:
 def advice_for(ver: Verification, setup: VerificationSetup) -> str:
     """The failing checks, why they fail (the first reason binds) and what to change."""
     fails = ver.failures()
-    names = [c.name for c in fails]
     st = setup.settings
     fastest = float(np.abs(ver.poles_dense).max())
     reasons: list[str] = []
     changes: list[str] = []
 
-    def has(prefix):
-        return any(n.startswith(prefix) for n in names)
+    def has(*kinds, scopes=None):
+        return bool(of_kind(fails, *kinds, scopes=scopes))
 
     def want(*items):
         changes.extend(i for i in items if i not in changes)
     smaller_gain = ("narrow the design domain (design.y_min_mm / y_max_mm; the secant a21 ~ 1/y makes the gain grow "
                     "as y_min falls)", "lower shaping.omega_k_rad_per_s", "raise design.lambda",
                     "weight the gain more (design.W)")
-    if has("K = Y P1^-1"):
+    if has(Kind.K32):
         reasons.append("the stored K is not the gain the decision variables certify (altered file or foreign writer)")
         want("re-run 'dea-ic design'")
-    if has("LMI (24) max eigenvalue, design grid") or has("P1 min") or has("P2 min") or has("LMI (27)"):
+    if has(Kind.LMI24, Kind.BMI19, scopes=[Scope.DESIGN_GRID]) or has(Kind.P_MIN, Kind.P1_MIN, Kind.P2_MIN, Kind.LMI27):
         reasons.append("the solver's answer violates the LMIs at the design grid itself: a numerical failure of the "
                        "solver, not a property of the spec")
         want("try another design.grid_points or a larger design.lmi_margin", "relax the spec (shaping.M_s up, "
              "shaping.omega_k_rad_per_s down, design.lambda up)")
-    elif has("LMI (24) max eigenvalue, dense grid") or has("closed-loop spectral abscissa, dense") \
-            or has("frozen-point H-inf"):
+    elif has(Kind.LMI24, Kind.BMI19, Kind.SPECTRAL_ABSCISSA, Kind.HINF, scopes=[Scope.DENSE_GRID]):
         reasons.append("(24) holds on the design grid but not between its points")
         want("increase design.grid_points")
-    sampled = [c for c in fails if c.name.startswith("sampled-data")]
-    rig = [c for c in fails if c.name.startswith("self-sensed rig loop slowest")]
-    noise = [c for c in fails if c.name.startswith("self-sensed rig loop noise")]
+    sampled = of_kind(fails, Kind.SAMPLED_LMI, Kind.SAMPLED_DECAY, Kind.SAMPLED_L2)
+    rig = of_kind(fails, Kind.RIG_DECAY)
+    noise = of_kind(fails, Kind.RIG_NOISE)
     if sampled:
         c = sampled[0]
         reasons.append(f"the loop is too fast for control at {st.control_rate_hz:g} Hz with "
@@ -794,7 +793,7 @@ def advice_for(ver: Verification, setup: VerificationSetup) -> str:
     if rig:
         c = rig[0]
         rt_dense = ver.rig_true_feedback_decay_dense
-        rt = (None if rt_dense is None else float(rt_dense.max())) if "worst of" not in c.name \
+        rt = (None if rt_dense is None else float(rt_dense.max())) if c.scope is not Scope.BOX_SAMPLES \
             else ver.uncertain_rig_true_feedback_decay
         if rt is not None and rt <= ver.decay_limit_per_s:
             reasons.append(f"the self-sensing breaks the loop ({_fmt_check(c)}): fed the true displacement the "
@@ -815,8 +814,8 @@ def advice_for(ver: Verification, setup: VerificationSetup) -> str:
         reasons.append(f"the gain is too large for the measurement noise: it drives u with an RMS of {c.value:.3g} "
                        f"of the actuation range (limit {c.limit:g}) at y = {c.where_y_mm:.2f} mm")
         want(*smaller_gain)
-    op_dom = [c for c in fails if c.name.startswith("operating point: true equilibrium")]
-    op_u = [c for c in fails if c.name.startswith("operating point: headroom")]
+    op_dom = of_kind(fails, Kind.OP_DOMAIN)
+    op_u = of_kind(fails, Kind.OP_HEADROOM)
     if op_dom:
         c = op_dom[0]
         reasons.append(f"for a constant force the loop settles outside the design domain ({_fmt_check(c)}, y* "
@@ -831,7 +830,7 @@ def advice_for(ver: Verification, setup: VerificationSetup) -> str:
                        f"range ({_fmt_check(c)}): u would sit at a limit and the integral action would wind up")
         want("narrow the force range or move the profile (profile.y0_star_mm, k_star) so that the desired curve keeps "
              "away from the 0 V and v_max static curves", "raise v_max_kV", "lower the measurement noise or the gain")
-    op_err = [c for c in fails if c.name.startswith("operating point: static error")]
+    op_err = of_kind(fails, Kind.OP_STATIC_ERROR)
     if op_err:
         c = op_err[0]
         at = ""
@@ -847,7 +846,7 @@ def advice_for(ver: Verification, setup: VerificationSetup) -> str:
         if st.velocity_estimator == "observer":
             want("use sensing.velocity_estimator: derivative (unit static gain: no observer offset)")
         want("if the experiment tolerates the offset, raise design.static_error_max_mm")
-    if any("worst of" in n for n in names) and ver.worst_sample is not None and setup.samples is not None:
+    if any(c.scope is Scope.BOX_SAMPLES for c in fails) and ver.worst_sample is not None and setup.samples is not None:
         if setup.design_samples is None:
             carrier = "the design for the nominal plant does not carry it"
             want("design over the box (uncertainty.design: robust)")

@@ -56,6 +56,7 @@ from ..model.profiles import Profile
 from ..model.shaping import ShapingFilter
 from ..model.uncertainty import PlantSample, box_from_spec, plant_at, sample_box, spearman
 from ..spec import Spec
+from .checks import Check, Kind, Relation, Scope
 from .conditions import Normalisation, NormalisedPlant, bmi19, lmi24, lmi27, lmi_sampled
 from .loop import RIG, SAMPLED, LoopSettings, build_loop, decay_rates, hinf_force_to_z, loop_noise, sampled_loop
 from .norms import HINF_REL_TOL, hinf_norm, hinf_norm_batch  # noqa: F401  (hinf_norm re-exported)
@@ -105,25 +106,12 @@ UNCERTAIN_METRICS = ("spectral_abscissa", "hinf", "sampled_decay", "sampled_hinf
 """Per-plant-sample quantities of the uncertainty checks on the dense grid (order of the uncertain_* arrays);
 the operating-point quantities follow them in :data:`~.operating.OP_METRICS` (order of the uncertain_op_* arrays)."""
 
+UNCERTAIN_KINDS = {"spectral_abscissa": Kind.SPECTRAL_ABSCISSA, "hinf": Kind.HINF, "sampled_decay": Kind.SAMPLED_DECAY,
+                   "sampled_hinf": Kind.SAMPLED_L2, "rig_decay": Kind.RIG_DECAY, "u_noise_fraction": Kind.RIG_NOISE}
+"""The check kind of each of UNCERTAIN_METRICS."""
+
 PLANT_METRICS = UNCERTAIN_METRICS + OP_METRICS
 """The values of :func:`plant_checks`, in the order of its checks."""
-
-
-@dataclass(frozen=True)
-class Check:
-    """One verification check: ``value`` compared with ``limit`` by ``relation``."""
-
-    name: str = field(metadata=declared("-", "what is checked, with its unit where it has one"))
-    value: float = field(metadata=declared("unit named in the check", "the evaluated quantity"))
-    relation: str = field(metadata=declared("-", "'<', '<=', '>' or '>=': how value must compare with limit"))
-    limit: float = field(metadata=declared("unit named in the check", "the bound the value is compared with"))
-    passed: bool = field(metadata=declared("-", "value relation limit holds"))
-    where_y_mm: float | None = field(default=None, metadata=declared(
-        "mm", "grid point of the worst value (absent for global checks)"))
-
-    def describe(self) -> str:
-        at = f" at y = {self.where_y_mm:.3f} mm" if self.where_y_mm is not None else ""
-        return f"{self.name}: {self.value:.4g} {self.relation} {self.limit:.4g}{at} -> {'ok' if self.passed else 'FAILED'}"
 
 
 @dataclass(frozen=True)
@@ -380,20 +368,24 @@ def full_lyapunov(P1: np.ndarray, P2: np.ndarray, P12: np.ndarray) -> np.ndarray
     return np.block([[P1, P12], [P12.T, np.atleast_2d(P2)]])
 
 
-def inequality_check(cert: Certificate, npl: NormalisedPlant, y_mm: np.ndarray, where: str) -> tuple[Check, np.ndarray]:
+def inequality_check(cert: Certificate, npl: NormalisedPlant, y_mm: np.ndarray, scope: Scope) -> tuple[Check, np.ndarray]:
     """The main matrix inequality of the certificate on one grid: (24), or (19) for a refined
     design; returns (its check, the largest eigenvalue at each point (N,))."""
     P1, P2, Y = (np.asarray(a, dtype=float) for a in (cert.P1, cert.P2, cert.Y))
     lam2 = float(cert.lam)**2
     if cert.P12 is None:
         e = np.linalg.eigvalsh(lmi24(npl, P1, P2, Y, lam2)).max(axis=1)
-        label = "LMI (24)"
     else:
         K_hat = np.linalg.solve(P1, Y)  # (23): Y = K P1
         e = np.linalg.eigvalsh(bmi19(npl, full_lyapunov(P1, P2, cert.P12), K_hat, lam2)).max(axis=1)
-        label = "BMI (19)"
     k = int(np.argmax(e))
-    return Check(f"{label} max eigenvalue, {where}", float(e[k]), "<", 0.0, bool(e[k] < 0), float(y_mm[k])), e
+    count = y_mm.size if scope is Scope.DENSE_GRID else 0
+    return Check(main_inequality(cert), scope, float(e[k]), 0.0, count, float(y_mm[k])), e
+
+
+def main_inequality(cert: Certificate) -> Kind:
+    """(24), or (19) for a refined design."""
+    return Kind.LMI24 if cert.P12 is None else Kind.BMI19
 
 
 def lyapunov_checks(cert: Certificate, npg: NormalisedPlant) -> list[Check]:
@@ -401,12 +393,12 @@ def lyapunov_checks(cert: Certificate, npg: NormalisedPlant) -> list[Check]:
     P1, P2, Y = (np.asarray(a, dtype=float) for a in (cert.P1, cert.P2, cert.Y))
     if cert.P12 is not None:
         p = float(np.linalg.eigvalsh(full_lyapunov(P1, P2, cert.P12)).min())
-        return [Check("P min eigenvalue (19)", p, ">", 0.0, p > 0)]
+        return [Check(Kind.P_MIN, Scope.WHOLE, p, 0.0)]
     p1 = float(np.linalg.eigvalsh(P1).min())
     p2 = float(np.linalg.eigvalsh(np.atleast_2d(P2)).min())
     l27 = float(np.linalg.eigvalsh(lmi27(P1, Y, float(cert.gamma)**2, np.asarray(cert.W, dtype=float), npg)).min())
-    return [Check("P1 min eigenvalue (22)", p1, ">", 0.0, p1 > 0), Check("P2 min eigenvalue (22)", p2, ">", 0.0, p2 > 0),
-            Check("LMI (27) min eigenvalue", l27, ">", 0.0, l27 > 0)]
+    return [Check(Kind.P1_MIN, Scope.WHOLE, p1, 0.0), Check(Kind.P2_MIN, Scope.WHOLE, p2, 0.0),
+            Check(Kind.LMI27, Scope.WHOLE, l27, 0.0)]
 
 
 def sampled_certificate_checks(setup: VerificationSetup, cert: Certificate) -> list[Check]:
@@ -428,16 +420,14 @@ def sampled_certificate_checks(setup: VerificationSetup, cert: Certificate) -> l
 
     out = []
     y_grid, y_dense = s.aug_grid.y_mm, s.aug_dense.y_mm
-    for label, y in (("design grid", y_grid), (f"dense grid ({y_dense.size} points)", y_dense)):
+    for scope, y, count in ((Scope.DESIGN_GRID, y_grid, 0), (Scope.DENSE_GRID, y_dense, y_dense.size)):
         v, w = worst(s.plant, y)
-        out.append(Check(f"sampled-data LMI (extended, delta form) max eigenvalue, {label}", v, "<", 0.0,
-                         bool(v < 0), w))
+        out.append(Check(Kind.SAMPLED_LMI, scope, v, 0.0, count, w))
     if cert.design_samples is not None and len(cert.design_samples):
         vals = [worst(p, y_grid) for p in s.design_plants(cert.design_samples)[1:]]
         j = int(np.argmax([v for v, _ in vals]))
         v, w = vals[j]
-        out.append(Check(f"sampled-data LMI max eigenvalue, design grid x {len(vals)} design plant samples", v, "<",
-                         0.0, bool(v < 0), w))
+        out.append(Check(Kind.SAMPLED_LMI, Scope.DESIGN_SAMPLES, v, 0.0, len(vals), w))
     return out
 
 
@@ -459,18 +449,15 @@ def robust_certificate_checks(setup: VerificationSetup, cert: Certificate) -> li
         k = int(np.argmax(e))
         if e[k] > worst:
             worst, where = float(e[k]), float(y[k])
-    label = "BMI (19)" if cert.P12 is not None else "LMI (24)"
-    S = len(cert.design_samples)
-    return [Check(f"{label} max eigenvalue, design grid x {S} design plant samples", worst, "<", 0.0,
-                  bool(worst < 0), where)]
+    return [Check(main_inequality(cert), Scope.DESIGN_SAMPLES, worst, 0.0, len(cert.design_samples), where)]
 
 
 def certificate_checks(cert: Certificate, npg: NormalisedPlant, npd: NormalisedPlant, y_grid: np.ndarray,
                        y_dense: np.ndarray) -> tuple[list[Check], np.ndarray, np.ndarray]:
     """The matrix inequalities of the certificate: (24), (22), (27) -- or (19) and P > 0 for a
     refined design.  Returns (checks, largest eigenvalue on the dense grid (M,), on the design grid (N,))."""
-    c_grid, e_grid = inequality_check(cert, npg, y_grid, "design grid")
-    c_dense, e_dense = inequality_check(cert, npd, y_dense, f"dense grid ({y_dense.size} points)")
+    c_grid, e_grid = inequality_check(cert, npg, y_grid, Scope.DESIGN_GRID)
+    c_dense, e_dense = inequality_check(cert, npd, y_dense, Scope.DENSE_GRID)
     return [c_grid, c_dense] + lyapunov_checks(cert, npg), e_dense, e_grid
 
 
@@ -479,15 +466,14 @@ def check_gain_bound(cert: Certificate) -> Check:
     kw = float(np.linalg.norm(cert.normalisation.gain_to_normalised(np.asarray(cert.K, dtype=float))
                               @ np.asarray(cert.W, dtype=float), 2))
     gamma = float(cert.gamma)
-    return Check("||K~ W|| (20)" if cert.refined else "||K~ W|| (28)", kw, "<", gamma, kw < gamma)
+    return Check(Kind.GAIN_BOUND_REFINED if cert.refined else Kind.GAIN_BOUND, Scope.WHOLE, kw, gamma)
 
 
 def check_certified_gain(cert: Certificate) -> tuple[Check, np.ndarray]:
     """The stored K against K = Y P1^-1 (32) from the stored decision variables."""
     K32 = cert.K_from_decision_variables()
     rel = float(np.linalg.norm(np.asarray(cert.K) - K32)) / max(float(np.linalg.norm(K32)), 1e-300)
-    return Check("K = Y P1^-1 (32), relative difference of the stored K", rel, "<=", K_CERTIFIED_REL_TOL,
-                 bool(rel <= K_CERTIFIED_REL_TOL)), K32
+    return Check(Kind.K32, Scope.WHOLE, rel, K_CERTIFIED_REL_TOL), K32
 
 
 def continuous_loop(plant: Plant, profile: Profile, shaping: ShapingFilter, K: np.ndarray, y_mm: np.ndarray):
@@ -578,20 +564,15 @@ def _worst(values: np.ndarray, y: np.ndarray) -> tuple[float, float]:
 
 
 def loop_checks(res: LoopResult, y_mm: np.ndarray, decay_limit: float, lam: float, u_range: float,
-                suffix: str = "") -> list[Check]:
-    """The pass/fail checks of one plant's loop metrics (names end with ``suffix``)."""
+                scope: Scope = Scope.DENSE_GRID) -> list[Check]:
+    """The pass/fail checks of one plant's loop metrics on the points ``y_mm`` (of ``scope``)."""
     out = []
-    v, w = _worst(res.sampled_decay, y_mm)
-    out.append(Check(f"sampled-data loop slowest decay ln|z|/T (1/s){suffix}", v, "<=", decay_limit,
-                     bool(v <= decay_limit), w))
-    v, w = _worst(res.sampled_hinf, y_mm)
-    out.append(Check(f"sampled-data loop l2 gain held f -> z{suffix}", v, "<=", lam, bool(v <= lam), w))
-    v, w = _worst(res.rig_decay, y_mm)
-    out.append(Check(f"self-sensed rig loop slowest decay ln|z|/T (1/s){suffix}", v, "<=", decay_limit,
-                     bool(v <= decay_limit), w))
-    v, w = _worst(res.u_noise_rms / u_range, y_mm)
-    out.append(Check(f"self-sensed rig loop noise RMS of u / actuation range{suffix}", v, "<=",
-                     NOISE_U_RMS_MAX_FRACTION, bool(v <= NOISE_U_RMS_MAX_FRACTION), w))
+    for kind, values, limit in ((Kind.SAMPLED_DECAY, res.sampled_decay, decay_limit),
+                                (Kind.SAMPLED_L2, res.sampled_hinf, lam),
+                                (Kind.RIG_DECAY, res.rig_decay, decay_limit),
+                                (Kind.RIG_NOISE, res.u_noise_rms / u_range, NOISE_U_RMS_MAX_FRACTION)):
+        v, w = _worst(values, y_mm)
+        out.append(Check(kind, scope, v, limit, y_mm.size, w))
     return out
 
 
@@ -627,11 +608,8 @@ def operating_metrics(setup: VerificationSetup, truth: Plant, y_mm: np.ndarray,
                            static_error(ops, setup.profile), static_error_limit(setup.spec))
 
 
-OP_LABELS = {"op_domain_mm": ("operating point: true equilibrium beyond the design domain (mm)", "<="),
-             "op_u_headroom": (f"operating point: headroom of the holding u beyond {U_NOISE_SIGMAS:g} noise RMS / "
-                               "actuation range", ">="),
-             "op_static_error_mm": ("operating point: static error |e_i| of the rig loop at rest (mm)", "<=")}
-"""Check name and relation of each operating-point quantity (limits: :func:`op_limits`)."""
+OP_KINDS = {"op_domain_mm": Kind.OP_DOMAIN, "op_u_headroom": Kind.OP_HEADROOM, "op_static_error_mm": Kind.OP_STATIC_ERROR}
+"""The check kind of each operating-point quantity (limits: :func:`op_limits`)."""
 
 
 def op_limits(op: OperatingResult) -> dict[str, float]:
@@ -649,17 +627,13 @@ def _op_worst(op: OperatingResult) -> list[tuple[float, float]]:
     return out
 
 
-def operating_checks(op: OperatingResult | None, suffix: str = "") -> list[Check]:
+def operating_checks(op: OperatingResult | None) -> list[Check]:
     """The operating-point checks of one plant, in the order of OP_METRICS (none without a force range)."""
     if op is None:
         return []
-    out = []
     limits = op_limits(op)
-    for name, (v, w) in zip(OP_METRICS, _op_worst(op)):
-        (text, rel), lim = OP_LABELS[name], limits[name]
-        ok = v <= lim if rel == "<=" else v >= lim
-        out.append(Check(f"{text}{suffix}", v, rel, lim, bool(ok), w if np.isfinite(w) else None))
-    return out
+    return [Check(OP_KINDS[name], Scope.WHOLE, v, limits[name], 0, w if np.isfinite(w) else None)
+            for name, (v, w) in zip(OP_METRICS, _op_worst(op))]
 
 
 def plant_checks(setup: VerificationSetup, K: np.ndarray, truth: Plant, lam: float, decay_limit: float,
@@ -690,11 +664,12 @@ def plant_checks(setup: VerificationSetup, K: np.ndarray, truth: Plant, lam: flo
     """
     K = np.asarray(K, dtype=float)
     yd = setup.aug_dense.y_mm if y_mm is None else np.asarray(y_mm, dtype=float)
+    scope = Scope.DENSE_GRID if y_mm is None else Scope.POINTS
     _, alpha, hinf = continuous_loop(truth, setup.profile, setup.shaping, K, yd)
-    v, w = _worst(alpha, yd)
-    checks = [Check("continuous closed-loop spectral abscissa (1/s)", v, "<", 0.0, bool(v < 0.0), w)]
-    v, w = _worst(hinf, yd)
-    checks.append(Check("continuous H-inf norm f -> z", v, "<=", lam, bool(v <= lam), w))
+    checks = []
+    for kind, values, limit in ((Kind.SPECTRAL_ABSCISSA, alpha, 0.0), (Kind.HINF, hinf, lam)):
+        v, w = _worst(values, yd)
+        checks.append(Check(kind, scope, v, limit, yd.size, w))
     if sensing_noise is None:
         from ..sensing.linear import measure_sensing_noise
 
@@ -703,7 +678,7 @@ def plant_checks(setup: VerificationSetup, K: np.ndarray, truth: Plant, lam: flo
                                               spec.sensing, spec.rig, spec.simulation, spec.v_max_kV)
     res = loop_metrics(setup, K, yd, truth=truth, sensing_noise=sensing_noise, diagnostics=False)
     op = operating_metrics(setup, truth, yd, res.u_noise_rms)
-    return checks + loop_checks(res, yd, decay_limit, lam, setup.settings.u_range_kV2) + operating_checks(op)
+    return checks + loop_checks(res, yd, decay_limit, lam, setup.settings.u_range_kV2, scope) + operating_checks(op)
 
 
 def _worst_norm_over_samples(systems: list, gamma: float, M: int) -> tuple[np.ndarray, np.ndarray]:
@@ -774,19 +749,11 @@ def _uncertain(setup: VerificationSetup, smp: PlantSample, K: np.ndarray, y: np.
     worst_y = y[per.argmax(axis=2)]
     limits = {"spectral_abscissa": 0.0, "hinf": lam, "sampled_decay": decay_limit, "sampled_hinf": lam,
               "rig_decay": decay_limit, "u_noise_fraction": NOISE_U_RMS_MAX_FRACTION}
-    labels = {"spectral_abscissa": ("continuous closed-loop spectral abscissa (1/s)", "<"),
-              "hinf": ("continuous H-inf norm f -> z", "<="),
-              "sampled_decay": ("sampled-data loop slowest decay ln|z|/T (1/s)", "<="),
-              "sampled_hinf": ("sampled-data loop l2 gain held f -> z", "<="),
-              "rig_decay": ("self-sensed rig loop slowest decay ln|z|/T (1/s)", "<="),
-              "u_noise_fraction": ("self-sensed rig loop noise RMS of u / actuation range", "<=")}
     checks, margins = [], []
     for i, name in enumerate(UNCERTAIN_METRICS):
         j = int(np.argmax(worst_by_sample[:, i]))
         v, lim = float(worst_by_sample[j, i]), limits[name]
-        text, rel = labels[name]
-        ok = v < lim if rel == "<" else v <= lim
-        checks.append(Check(f"{text}, worst of {S} plant samples", v, rel, lim, bool(ok), float(worst_y[j, i])))
+        checks.append(Check(UNCERTAIN_KINDS[name], Scope.BOX_SAMPLES, v, lim, S, float(worst_y[j, i])))
         scale = abs(nominal_abscissa) if name == "spectral_abscissa" else abs(lim)
         margins.append((lim - v) / max(float(scale), 1e-300))
     worst_of = [int(np.argmax(worst_by_sample[:, i])) for i in range(nm)]
@@ -798,12 +765,10 @@ def _uncertain(setup: VerificationSetup, smp: PlantSample, K: np.ndarray, y: np.
         width = setup.y_domain_mm[1] - setup.y_domain_mm[0]
         limits = op_limits(ops_ok[0])
         for i, name in enumerate(OP_METRICS):
-            (text, rel), lim = OP_LABELS[name], limits[name]
-            j = int(np.argmax(opw[:, i])) if rel == "<=" else int(np.argmin(opw[:, i]))
+            kind, lim = OP_KINDS[name], limits[name]
+            j = int(np.argmin(opw[:, i])) if kind.decl.relation is Relation.GE else int(np.argmax(opw[:, i]))
             v = float(opw[j, i])
-            ok = v <= lim if rel == "<=" else v >= lim
-            checks.append(Check(f"{text}, worst of {S} plant samples", v, rel, lim, bool(ok),
-                                float(opy[j, i]) if np.isfinite(opy[j, i]) else None))
+            checks.append(Check(kind, Scope.BOX_SAMPLES, v, lim, S, float(opy[j, i]) if np.isfinite(opy[j, i]) else None))
             # relative margins: the domain excess against the domain's width (its limit is a tolerance),
             # the headroom is already a fraction, the static error against its limit
             margins.append((lim - v) / width if name == "op_domain_mm" else
@@ -855,11 +820,9 @@ def verify_design(setup: VerificationSetup, cert: Certificate, uncertainty: bool
     yd = aug_dense.y_mm
     poles, alpha, hinf = continuous_loop(setup.plant, setup.profile, setup.shaping, K, yd)
     k = int(np.argmax(alpha))
-    checks.append(Check("closed-loop spectral abscissa, dense grid (1/s)", float(alpha[k]), "<", 0.0,
-                        bool(alpha[k] < 0), float(yd[k])))
+    checks.append(Check(Kind.SPECTRAL_ABSCISSA, Scope.DENSE_GRID, float(alpha[k]), 0.0, yd.size, float(yd[k])))
     k = int(np.argmax(hinf))
-    checks.append(Check("frozen-point H-inf norm f -> z, dense grid", float(hinf[k]), "<=", lam,
-                        bool(hinf[k] <= lam), float(yd[k])))
+    checks.append(Check(Kind.HINF, Scope.DENSE_GRID, float(hinf[k]), lam, yd.size, float(yd[k])))
     checks.append(check_gain_bound(cert))
     timings["certificate"] = time.perf_counter() - t0
 

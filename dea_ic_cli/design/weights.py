@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from ..declare import declared
+from .checks import Group, Kind, of_group, of_kind
 from .verify import Verification
 
 log = logging.getLogger(__name__)
@@ -63,10 +64,10 @@ WEIGHT_MAX_CANDIDATES = 5
 """Designs the search may run (each a full synthesis and verification): the first pair, then up to
 three steps on one side (s down to 1/16 or up to 16)."""
 
-RIG_CHECK_PREFIX = "self-sensed rig loop"
+TRIGGER_GROUP = Group.RIG
 """Checks of the rig loop (nominal plant and 'worst of' the plant sample) that trigger the search."""
 
-ALSO_FAILING_PREFIXES = (RIG_CHECK_PREFIX, "operating point")
+ALSO_FAILING_GROUPS = (TRIGGER_GROUP, Group.OPERATING)
 """Checks that may fail beside the rig loop's for the search to run: everything else (the LMIs, K =
 Y P1^-1, the continuous and sampled-data loops, at the nominal plant and over a box) must pass, so
 the search aims at what the LMIs do not model and not at a loop they do (a frozen loop unstable at
@@ -113,14 +114,14 @@ class WeightSearch:
 
 def rig_failures(ver: Verification) -> list:
     """The failing rig-loop checks of a verification."""
-    return [c for c in ver.failures() if c.name.startswith(RIG_CHECK_PREFIX)]
+    return of_group(ver.failures(), TRIGGER_GROUP)
 
 
 def triggers_search(ver: Verification) -> bool:
     """A failed verification the weight search aims at: a rig-loop check fails, and every failing
-    check is a rig-loop or an operating-point check (:data:`ALSO_FAILING_PREFIXES`)."""
+    check is a rig-loop or an operating-point check (:data:`ALSO_FAILING_GROUPS`)."""
     fails = ver.failures()
-    return bool(rig_failures(ver)) and all(c.name.startswith(ALSO_FAILING_PREFIXES) for c in fails)
+    return bool(rig_failures(ver)) and len(of_group(fails, *ALSO_FAILING_GROUPS)) == len(fails)
 
 
 def rig_shortfall(ver: Verification | None) -> float:
@@ -131,8 +132,8 @@ def rig_shortfall(ver: Verification | None) -> float:
     if ver is None:
         return math.inf
     fails = rig_failures(ver)
-    for kind in ("slowest decay", "noise"):
-        ex = [(c.value - c.limit) / max(abs(c.limit), 1e-300) for c in fails if kind in c.name]
+    for kind in (Kind.RIG_DECAY, Kind.RIG_NOISE):
+        ex = [(c.value - c.limit) / max(abs(c.limit), 1e-300) for c in of_kind(fails, kind)]
         if ex:
             return float(max(ex))
     return 0.0

@@ -32,6 +32,7 @@ import numpy as np
 from matplotlib.lines import Line2D
 
 from ..declare import units_of
+from ..design.checks import Kind, find
 from ..design.frequency import FrequencyResponse
 from ..design.synthesis import Design
 from ..design.verify import Verification
@@ -612,9 +613,10 @@ def _finite(x) -> np.ndarray:
     return np.where(np.isfinite(x), x, np.nan)
 
 
-def _check_limit(v: Verification, prefix: str) -> float | None:
-    """The limit of the first check whose name starts with ``prefix``."""
-    return next((c.limit for c in v.checks if c.name.startswith(prefix)), None)
+def _check_limit(v: Verification, kind: Kind) -> float | None:
+    """The limit of the first check of ``kind``."""
+    c = find(v.checks, kind)
+    return None if c is None else c.limit
 
 
 def _operating_point_panels(v: Verification, axs, worst: dict, style: FigureStyle) -> None:
@@ -635,7 +637,7 @@ def _operating_point_panels(v: Verification, axs, worst: dict, style: FigureStyl
     lw = style.lw(1.4)
     ax = axs[0]
     ax.plot(ys, _finite(v.op_domain_excess_mm), color="tab:blue", lw=lw, label=L("nominal plant", "nominal"))
-    lim = _check_limit(v, "operating point: true equilibrium")
+    lim = _check_limit(v, Kind.OP_DOMAIN)
     ax.axhline(0.0 if lim is None else lim, color="tab:red", lw=style.lw(1.2), ls="--", label="limit")
     if v.uncertain_op_worst is not None:
         ax.plot(ys, _finite(v.uncertain_op_worst[0]), label=L("worst plant sample", "worst sample"), **worst)
@@ -653,7 +655,7 @@ def _operating_point_panels(v: Verification, axs, worst: dict, style: FigureStyl
         for vals, ls, label in lines:
             tw.plot(ys, vals, ls=ls, label=label, **err)
             ax.plot([], [], ls=ls, label=label, **err)
-        lim_e = _check_limit(v, "operating point: static error")
+        lim_e = _check_limit(v, Kind.OP_STATIC_ERROR)
         top = [float(np.nanmax(vals)) for vals, _, _ in lines if np.isfinite(vals).any()]
         if lim_e is not None:
             tw.axhline(lim_e, ls="-.", **err)
@@ -777,7 +779,7 @@ def _verification_figure(d: Design, v: Verification, spec_name: str, path: Path,
         w = _worst_curve(v, "u_noise_fraction")
         if w is not None:
             ax.plot(yd, _finite(w), label=L("worst plant sample", "worst sample"), **worst)
-        lim = _check_limit(v, "self-sensed rig loop noise")
+        lim = _check_limit(v, Kind.RIG_NOISE)
         if lim is not None:
             ax.axhline(lim, color="tab:red", lw=style.lw(1.2), ls="--", label=f"limit {lim:g}")
         ax.set_ylim(bottom=0.0)

@@ -16,6 +16,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from ..design.checks import Kind, Scope, of_kind
 from ..errors import ResultFileError
 from ..workspace import DESIGN_FILE, FIGURES_DIR, TRACES_FILE
 
@@ -25,15 +26,15 @@ FIGURE_ORDER = ("run_", "sensing_", "statics", "frequency", "verification", "cap
 THUMB_WIDTH_PX = 260
 
 MARGIN_CHECKS = (
-    ("LMI (24) max eigenvalue, dense grid", "LMI (24), dense grid"),
-    ("closed-loop spectral abscissa, dense grid", "continuous: slowest decay (1/s)"),
-    ("frozen-point H-inf norm", "continuous: H-inf f -> z"),
-    ("sampled-data loop slowest decay", "sampled-data: slowest decay (1/s)"),
-    ("sampled-data loop l2 gain", "sampled-data: l2 gain"),
-    ("self-sensed rig loop slowest decay", "rig: slowest decay (1/s)"),
-    ("self-sensed rig loop noise", "rig: noise RMS of u / range"),
+    ((Kind.LMI24, Kind.BMI19), "LMI (24), dense grid"),
+    ((Kind.SPECTRAL_ABSCISSA,), "continuous: slowest decay (1/s)"),
+    ((Kind.HINF,), "continuous: H-inf f -> z"),
+    ((Kind.SAMPLED_DECAY,), "sampled-data: slowest decay (1/s)"),
+    ((Kind.SAMPLED_L2,), "sampled-data: l2 gain"),
+    ((Kind.RIG_DECAY,), "rig: slowest decay (1/s)"),
+    ((Kind.RIG_NOISE,), "rig: noise RMS of u / range"),
 )
-"""The verification checks shown as margins (name prefix, column heading), nominal plant."""
+"""The verification checks shown as margins (check kinds, column heading): nominal plant, dense grid."""
 
 CSS = """
 body { font-family: system-ui, sans-serif; margin: 1.5em; color: #222; }
@@ -122,8 +123,9 @@ def _margins_table(designs: dict[str, Any]) -> str:
     for name, d in designs.items():
         v = None if d is None else d.verification
         cells = [f'<td class="text"><a href="#{_e(name)}">{_e(name)}</a></td>']
-        for prefix, _ in MARGIN_CHECKS:
-            c = None if v is None else next((c for c in v.checks if c.name.startswith(prefix)), None)
+        for kinds, _ in MARGIN_CHECKS:
+            found = [] if v is None else of_kind(v.checks, *kinds, scopes=[Scope.DENSE_GRID])
+            c = found[0] if found else None
             if c is None:
                 cells.append("<td></td>")
                 continue
