@@ -17,7 +17,6 @@ Where: ``$DEA_IC_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/dea-ic`` (``~/.cache
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import os
 from collections.abc import Callable
@@ -27,14 +26,13 @@ from typing import Any
 
 import numba
 
+from .provenance import CORE_PACKAGES, source_sha256
+
 log = logging.getLogger(__name__)
 
 _numba_config: Any = numba.config
 """numba's settings; their attributes (CACHE_DIR among them) are made from the environment at import,
 so no type checker sees them."""
-
-CORE_PACKAGES = ("model", "design", "sim", "sensing")
-"""The subpackages whose code the kernels can compile in."""
 
 COMPILED_ELSEWHERE = ("io/hdf5.py",)
 """Modules outside the core with a ``jit`` function of their own (tests/test_compiled.py checks
@@ -50,14 +48,9 @@ def compiled_sources() -> list[Path]:
 
 @lru_cache(maxsize=1)
 def kernel_code_version() -> str:
-    """First 16 hex digits of the SHA-256 over :func:`compiled_sources`, with the numba version (a
-    cache written by another numba is never read)."""
-    root = Path(__file__).parent
-    h = hashlib.sha256(f"numba {numba.__version__}\n".encode())
-    for p in compiled_sources():
-        h.update(p.relative_to(root).as_posix().encode() + b"\0")
-        h.update(p.read_bytes())
-    return h.hexdigest()[:16]
+    """First 16 hex digits of :func:`~.provenance.source_sha256` over :func:`compiled_sources`,
+    salted with the numba version (a cache written by another numba is never read)."""
+    return source_sha256(compiled_sources(), Path(__file__).parent, salt=f"numba {numba.__version__}\n")[:16]
 
 
 def cache_root() -> Path:

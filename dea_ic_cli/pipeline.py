@@ -529,7 +529,7 @@ def report_step(exp: Experiment, force: bool = False, fmt: str = "png", size: st
     report's).
     """
     from .io.figures import FigureStyle, design_figures, simulation_figures
-    from .provenance import code_version
+    from .provenance import figures_version
 
     style = FigureStyle(size=size, fmt=fmt)
     look = f"{fmt}|{size}"
@@ -543,7 +543,7 @@ def report_step(exp: Experiment, force: bool = False, fmt: str = "png", size: st
         return ReportOutcome(exp, [Path(p) for p in paths], notes)
     df, tf, notes = _stored_results(exp, force, need_traces=False)
     outcome = ReportOutcome(exp, [], notes)
-    _figure_set(exp, "report.design", figure_set_key("design", df.design_sha256, look, code_version()),
+    _figure_set(exp, "report.design", figure_set_key("design", df.design_sha256, look, figures_version()),
                 lambda: design_figures(df.design, df.name, exp.figures_dir, style), redraw, outcome)
     if on_set is not None:
         on_set()
@@ -552,7 +552,7 @@ def report_step(exp: Experiment, force: bool = False, fmt: str = "png", size: st
                          f"run 'dea-ic simulate' first for the traces and the run figures")
     sim_key = simulation_key(tf.inputs, tf.design_sha256, list(tf.runs), tf.storage_compression)
     key = report_key(df.design_sha256, sim_key)
-    _figure_set(exp, "report.runs", figure_set_key("runs", key, look, code_version()),
+    _figure_set(exp, "report.runs", figure_set_key("runs", key, look, figures_version()),
                 lambda: simulation_figures(tf.design, tf.runs, tf.metrics, tf.name, exp.figures_dir, style),
                 redraw, outcome)
     if on_set is not None:

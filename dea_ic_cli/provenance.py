@@ -1,23 +1,55 @@
-"""Code version of the running package: release number plus a hash of its source files.
+"""Code versions: the release number plus a hash of the source a result depends on.
 
-Results record it so that batch reruns can tell whether a stored result came from this code.
+One hasher (:func:`source_sha256`) serves every code version of the package:
+
+- :func:`code_version`, recorded with every result and study sample, covers the *core* (the
+  packages that compute: model, design, sim, sensing) and ``spec.py`` (its defaults resolve the
+  values a result is made from).  Editing the command line, the file writers or the docs leaves
+  it, and with it every stored result, as it was.
+- :func:`figures_version` adds the figure code: a figure is drawn again when that code changes.
+- ``compiled.kernel_code_version`` keys the compiled kernels on the files they compile in.
 """
 
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Iterable
 from functools import lru_cache
 from pathlib import Path
 
 from . import __version__
 
+PACKAGE_ROOT = Path(__file__).parent
+CORE_PACKAGES = ("model", "design", "sim", "sensing")
+"""The subpackages that compute (the core: they import neither the command line nor file formats)."""
+
+CORE_MODULES = ("spec.py",)
+"""Modules outside the core packages whose code decides a result's values."""
+
+FIGURE_MODULES = ("io/figures.py",)
+
+
+def core_sources(root: Path = PACKAGE_ROOT) -> list[Path]:
+    """The files :func:`code_version` covers, in a fixed order."""
+    return sorted(p for pkg in CORE_PACKAGES for p in (root / pkg).rglob("*.py")) + [root / m for m in CORE_MODULES]
+
+
+def source_sha256(files: Iterable[Path], root: Path = PACKAGE_ROOT, salt: str = "") -> str:
+    """SHA-256 (hex) over the relative path and the bytes of every file, in the order given."""
+    h = hashlib.sha256(salt.encode())
+    for p in files:
+        h.update(p.relative_to(root).as_posix().encode() + b"\0")
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
 
 @lru_cache(maxsize=1)
 def code_version() -> str:
-    """'<version>+<first 12 hex digits of the SHA-256 over every .py file of the package>'."""
-    root = Path(__file__).parent
-    h = hashlib.sha256()
-    for p in sorted(root.rglob("*.py")):
-        h.update(p.relative_to(root).as_posix().encode())
-        h.update(p.read_bytes())
-    return f"{__version__}+{h.hexdigest()[:12]}"
+    """'<version>+<first 12 hex digits of source_sha256 over core_sources()>'."""
+    return f"{__version__}+{source_sha256(core_sources())[:12]}"
+
+
+@lru_cache(maxsize=1)
+def figures_version() -> str:
+    """The code version with the figure code: what a drawn figure depends on."""
+    return f"{code_version()}/{source_sha256(PACKAGE_ROOT / m for m in FIGURE_MODULES)[:12]}"

@@ -105,3 +105,34 @@ def test_the_resolved_spec_is_stored_beside_the_text(files, designed):
     assert stored == json.loads(json.dumps(resolved_spec(ls.spec)))
     assert stored["design"]["grid_points"] == 20 and stored["shaping"]["M_s"] == 2.0  # a default, resolved
     assert stored["simulation"]["seed"] == 0
+
+
+def test_the_code_version_covers_the_core_and_not_the_edges(tmp_path):
+    """A result's code version hashes the core (model, design, sim, sensing) and spec.py: an edit of
+    the command line or a file writer leaves every stored result current, an edit of the core does
+    not; the figures' version also follows the figure code."""
+    import shutil
+
+    from dea_ic_cli import provenance
+
+    copy = tmp_path / "dea_ic_cli"
+    shutil.copytree(provenance.PACKAGE_ROOT, copy, ignore=shutil.ignore_patterns("__pycache__"))
+
+    def versions() -> tuple[str, str]:
+        core = provenance.source_sha256(provenance.core_sources(copy), copy)
+        figs = provenance.source_sha256([copy / m for m in provenance.FIGURE_MODULES], copy)
+        return core, figs
+
+    before = versions()
+    assert provenance.code_version().endswith("+" + before[0][:12])
+    for edge in ("cli.py", "io/hdf5.py", "batch.py"):
+        (copy / edge).write_text((copy / edge).read_text() + "\n# a comment\n")
+    assert versions() == before
+    (copy / "io" / "figures.py").write_text((copy / "io" / "figures.py").read_text() + "\n# a comment\n")
+    assert versions()[0] == before[0] and versions()[1] != before[1]
+    for core in ("design/verify.py", "spec.py"):
+        text = (copy / core).read_text()
+        (copy / core).write_text(text + "\n# a comment\n")
+        assert versions()[0] != before[0], core
+        (copy / core).write_text(text)
+    assert versions()[0] == before[0]
