@@ -3,9 +3,10 @@
 One hasher (:func:`source_sha256`) serves every code version of the package:
 
 - :func:`code_version`, recorded with every result and study sample, covers the *core* (the
-  packages that compute: model, design, sim, sensing) and ``spec.py`` (its defaults resolve the
-  values a result is made from).  Editing the command line, the file writers or the docs leaves
-  it, and with it every stored result, as it was.
+  packages that compute: model, design, sim, sensing), ``spec.py`` (its defaults resolve the
+  values a result is made from) and the writers of the result files (a file of another layout is
+  then named as written by other code, not as damaged).  Editing the command line, the batch, the
+  studies' orchestration, the page or the docs leaves it, and with it every stored result, as it was.
 - :func:`figures_version` adds the figure code: a figure is drawn again when that code changes.
 - ``compiled.kernel_code_version`` keys the compiled kernels on the files they compile in.
 """
@@ -23,8 +24,8 @@ PACKAGE_ROOT = Path(__file__).parent
 CORE_PACKAGES = ("model", "design", "sim", "sensing")
 """The subpackages that compute (the core: they import neither the command line nor file formats)."""
 
-CORE_MODULES = ("spec.py",)
-"""Modules outside the core packages whose code decides a result's values."""
+CORE_MODULES = ("spec.py", "io/hdf5.py", "io/mapper.py")
+"""Modules outside the core packages whose code decides a result's values or its file's layout."""
 
 FIGURE_MODULES = ("io/figures.py",)
 

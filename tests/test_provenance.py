@@ -108,9 +108,9 @@ def test_the_resolved_spec_is_stored_beside_the_text(files, designed):
 
 
 def test_the_code_version_covers_the_core_and_not_the_edges(tmp_path):
-    """A result's code version hashes the core (model, design, sim, sensing) and spec.py: an edit of
-    the command line or a file writer leaves every stored result current, an edit of the core does
-    not; the figures' version also follows the figure code."""
+    """A result's code version hashes the core (model, design, sim, sensing), spec.py and the result
+    file writers: an edit of the command line, the batch or the page leaves every stored result
+    current, an edit of the core does not; the figures' version also follows the figure code."""
     import shutil
 
     from dea_ic_cli import provenance
@@ -125,12 +125,12 @@ def test_the_code_version_covers_the_core_and_not_the_edges(tmp_path):
 
     before = versions()
     assert provenance.code_version().endswith("+" + before[0][:12])
-    for edge in ("cli.py", "io/hdf5.py", "batch.py"):
+    for edge in ("cli.py", "io/page.py", "batch.py", "studies/run.py"):
         (copy / edge).write_text((copy / edge).read_text() + "\n# a comment\n")
     assert versions() == before
     (copy / "io" / "figures.py").write_text((copy / "io" / "figures.py").read_text() + "\n# a comment\n")
     assert versions()[0] == before[0] and versions()[1] != before[1]
-    for core in ("design/verify.py", "spec.py"):
+    for core in ("design/verify.py", "spec.py", "io/hdf5.py"):
         text = (copy / core).read_text()
         (copy / core).write_text(text + "\n# a comment\n")
         assert versions()[0] != before[0], core
