@@ -47,8 +47,9 @@ def _is_type_checking(node: ast.If) -> bool:
 
 
 @cache
-def _imports() -> dict[str, set[str]]:
-    """module -> every module name it imports (absolute; relative imports resolved)."""
+def _imports(typing: bool = False) -> dict[str, set[str]]:
+    """module -> every module name it imports (absolute; relative imports resolved); those under
+    ``if TYPE_CHECKING:`` too when ``typing``."""
     graph = {}
     for path in sorted(PACKAGE.rglob("*.py")):
         mod = _module_name(path)
@@ -57,7 +58,7 @@ def _imports() -> dict[str, set[str]]:
 
         def visit(node, found=found, pkg=pkg):
             for child in ast.iter_child_nodes(node):
-                if isinstance(child, ast.If) and _is_type_checking(child):
+                if isinstance(child, ast.If) and _is_type_checking(child) and not typing:
                     for sub in child.orelse:
                         visit(sub)
                     continue
@@ -110,6 +111,25 @@ def test_the_import_graph_is_read():
     assert "dea_ic_cli.spec" in graph["dea_ic_cli.model.build"]  # a relative import, resolved
     assert "dea_ic_cli.sim.trace" not in graph["dea_ic_cli.batch"]  # only under TYPE_CHECKING there
     assert len(_core_modules()) >= 15
+
+
+def test_no_import_circle():
+    """No module reaches itself through its imports: at module level, inside functions (lazy) or
+    for the type checker alone."""
+    graph = {m: {n for n in names if n in _imports(True) and n != m} for m, names in _imports(True).items()}
+    circles = []
+    for start in sorted(graph):
+        seen, todo = set(), [(n, [start, n]) for n in sorted(graph[start])]
+        while todo:
+            mod, path = todo.pop()
+            if mod == start:
+                circles.append(" -> ".join(path))
+                break
+            if mod in seen:
+                continue
+            seen.add(mod)
+            todo.extend((n, path + [n]) for n in sorted(graph[mod]))
+    assert circles == []
 
 
 @pytest.mark.parametrize("mod", sorted(m for m in _imports() if m.startswith(CORE)))

@@ -50,7 +50,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
@@ -62,8 +62,33 @@ from ..model.profiles import Profile
 from ..model.shaping import ShapingFilter
 from ..model.statics import desired_displacement, reachable_interval
 
-if TYPE_CHECKING:
-    from .synthesis import Design
+
+class Trial(Protocol):
+    """What the search reads of a design it tried (``synthesis.Design`` has it)."""
+
+    @property
+    def designed(self) -> bool: ...
+
+    @property
+    def status(self) -> Any: ...
+
+    @property
+    def advice(self) -> str: ...
+
+    @property
+    def verification(self) -> Any: ...
+
+    @property
+    def gamma(self) -> float | None: ...
+
+    @property
+    def norm_KW(self) -> float | None: ...
+
+    @property
+    def gain(self) -> np.ndarray | None: ...
+
+
+D = TypeVar("D", bound=Trial)
 
 AUTO_MIN_MARGIN_MM = 0.05
 """Smallest margin on each side of y*(f): a few times the self-sensing noise (6-18 um RMS on the
@@ -379,7 +404,7 @@ def transient_excursion(dp: DomainProblem, K: np.ndarray, core: tuple[float, flo
     return below, above
 
 
-def _first_failure(d: Design) -> tuple[str, float]:
+def _first_failure(d: Trial) -> tuple[str, float]:
     if d.verification is None:
         return (d.advice.split(";")[0][:200] if d.advice else str(d.status)), float("nan")
     for c in d.verification.checks:
@@ -388,15 +413,14 @@ def _first_failure(d: Design) -> tuple[str, float]:
     return "", float("nan")
 
 
-def _trial_row(d: Design, domain: tuple[float, float], move: str, n: int, seconds: float) -> DomainTrial:
+def _trial_row(d: Trial, domain: tuple[float, float], move: str, n: int, seconds: float) -> DomainTrial:
     binding, where = ("", float("nan")) if d.designed else _first_failure(d)
     return DomainTrial(float(domain[0]), float(domain[1]), move, int(n), bool(d.designed), str(d.status), binding,
                        where, float(d.gamma) if d.gamma is not None else float("nan"),
                        float(d.norm_KW) if d.norm_KW is not None else float("nan"), float(seconds))
 
 
-def choose_domain(dp: DomainProblem, trial: Callable[[tuple[float, float], int, bool], Design]
-                  ) -> tuple[DomainChoice, Design]:
+def choose_domain(dp: DomainProblem, trial: Callable[[tuple[float, float], int, bool], D]) -> tuple[DomainChoice, D]:
     """Search the domain by the rule of the module docstring; returns (the record, the final design).
 
     ``trial(domain, grid_points, final)`` designs and verifies on a domain; ``final`` is True for
