@@ -68,7 +68,7 @@ def _overhead(workers: int) -> tuple[float, float]:
 
 def main() -> int:
     from dea_ic_cli.pipeline import design_step
-    from dea_ic_cli.studies.run import plan_montecarlo
+    from dea_ic_cli.studies.run import MonteCarloRequest, plan_montecarlo
     from dea_ic_cli.studies.summary import build_table, summarise
     from dea_ic_cli.studies.tasks import run_montecarlo_sample
 
@@ -78,7 +78,8 @@ def main() -> int:
         shutil.copy(SPEC, tmp / SPEC.name)
         os.chdir(tmp)
         design_step(Path(SPEC.name), Path("results"))
-        plan = plan_montecarlo(SPEC.name, Path("results"), VARY, N_DRAWS, 1, 0, None, DURATION_S, "bench", False)
+        plan = plan_montecarlo(MonteCarloRequest(SPEC.name, tuple(VARY), N_DRAWS, duration_s=DURATION_S, study="bench"),
+                               Path("results"))
         run_montecarlo_sample(plan.tasks[0])  # caches, compiled kernels
         t = time.perf_counter()
         per = []

@@ -680,10 +680,10 @@ def montecarlo(out: Output, target: str | None = typer.Argument(None, help="Spec
 
     Example: dea-ic montecarlo specs/fig8a.yaml --n 200 --vary plant.reference.C10_MPa=10% --duration 2
     """
-    from .studies.run import plan_montecarlo
+    from .studies.run import MonteCarloRequest, plan_montecarlo
 
-    plan = plan_montecarlo(target, results, vary, n, seeds, seed, modes, duration, study, store_traces, certificate,
-                           _state["lock_timeout_s"], on_wait=out.note, on_note=out.note)
+    req = MonteCarloRequest(target, tuple(vary), n, seeds, seed, modes, duration, study, store_traces, certificate)
+    plan = plan_montecarlo(req, results, _state["lock_timeout_s"], on_wait=out.note, on_note=out.note)
     _run_study(out, plan, scheduler, workers)
 
 

@@ -172,14 +172,14 @@ def test_a_100_draw_montecarlo_of_a_shipped_spec(tmp_path, dask_scheduler):
     assert (folder / "figures" / "study_distributions.png").stat().st_size > 10_000
     assert (folder / "figures" / "study_vs_plant_reference_xi.png").exists()
     # a stored sample is what the task gives when run again here, in this process
-    from dea_ic_cli.studies.run import plan_montecarlo
+    from dea_ic_cli.studies.run import MonteCarloRequest, plan_montecarlo
     from dea_ic_cli.studies.tasks import run_montecarlo_sample
 
     cwd = os.getcwd()
     os.chdir(tmp_path)
     try:
-        plan = plan_montecarlo("fig8a.yaml", Path("results"), list(MC_VARY), MC_N, 1, 0, None, MC_DURATION_S,
-                               "montecarlo", False, "design")
+        req = MonteCarloRequest("fig8a.yaml", tuple(MC_VARY), MC_N, duration_s=MC_DURATION_S, certificate="design")
+        plan = plan_montecarlo(req, Path("results"))
     finally:
         os.chdir(cwd)
     again = run_montecarlo_sample(plan.tasks[7])

@@ -97,34 +97,53 @@ def study_folder(results_dir: Path, name: str) -> StudyFolder:
 
 
 # ---------------------------------------------------------------------------------------------
-def plan_montecarlo(target: str | None, out: Path, vary: list[str], n: int, seeds: int, seed: int,
-                    modes: str | None, duration_s: float | None, study: str, store_traces: bool,
-                    certificate: str = "dense", lock_timeout_s: float = LOCK_TIMEOUT_S, on_wait=None,
+@dataclass(frozen=True)
+class MonteCarloRequest:
+    """A Monte-Carlo study as asked for: the arguments of ``dea-ic montecarlo`` (docs/studies.md)."""
+
+    target: str | None
+    """Spec file, results folder, experiment name, or None for the current experiment."""
+    vary: tuple[str, ...]
+    """``KEY=DIST`` per varied key."""
+    n: int = 200
+    seeds: int = 1
+    """Noise realisations per draw; 0: the spec's simulation.seed for every draw."""
+    seed: int = 0
+    modes: str | None = None
+    duration_s: float | None = None
+    study: str = "montecarlo"
+    store_traces: bool = False
+    certificate: str = "dense"
+
+    def check(self) -> None:
+        """UsageError naming the option for an argument out of its range."""
+        if not 1 <= self.n <= 1_000_000:
+            raise UsageError(f"--n: {self.n}; allowed: 1 to 1000000 draws")
+        if not 0 <= self.seeds <= 1000:
+            raise UsageError(f"--seeds: {self.seeds}; allowed: 0 (the spec's simulation.seed for every draw) to 1000 "
+                             f"noise realisations per draw")
+        if self.seed < 0:
+            raise UsageError(f"--seed: {self.seed}; allowed: a non-negative integer")
+        if self.certificate not in CERTIFICATE_GRIDS:
+            raise UsageError(f"--certificate: {self.certificate!r}; allowed: {', '.join(CERTIFICATE_GRIDS)}")
+
+
+def plan_montecarlo(req: MonteCarloRequest, out: Path, lock_timeout_s: float = LOCK_TIMEOUT_S, on_wait=None,
                     on_note=None) -> Plan:
-    """The samples of a Monte-Carlo study of ``target`` (spec file, results folder or current).
+    """The samples of the Monte-Carlo study ``req`` (its target: spec file, results folder or current).
 
     Designs first when the experiment has no design.h5 (holding the experiment's lock, like
     ``dea-ic design``, and saying so through ``on_note``); a bad argument is refused before that."""
     from ..workspace import resolve_target
 
-    if not 1 <= n <= 1_000_000:
-        raise UsageError(f"--n: {n}; allowed: 1 to 1000000 draws")
-    if not 0 <= seeds <= 1000:
-        raise UsageError(f"--seeds: {seeds}; allowed: 0 (the spec's simulation.seed for every draw) to 1000 noise "
-                         f"realisations per draw")
-    if seed < 0:
-        raise UsageError(f"--seed: {seed}; allowed: a non-negative integer")
-    if certificate not in CERTIFICATE_GRIDS:
-        raise UsageError(f"--certificate: {certificate!r}; allowed: {', '.join(CERTIFICATE_GRIDS)}")
-    run_modes = parse_modes(modes, ("rig",))
-    exp = resolve_target(target, out)
+    req.check()
+    run_modes = parse_modes(req.modes, ("rig",))
+    exp = resolve_target(req.target, out)
     with experiment_lock(exp.results_dir, "montecarlo", lock_timeout_s, on_wait):
-        return _plan_montecarlo(exp, out, vary, n, seeds, seed, run_modes, duration_s, study, store_traces,
-                                certificate, on_note)
+        return _plan_montecarlo(exp, out, req, run_modes, on_note)
 
 
-def _plan_montecarlo(exp, out, vary, n, seeds, seed, run_modes, duration_s, study, store_traces, certificate,
-                     on_note=None) -> Plan:
+def _plan_montecarlo(exp, out: Path, req: MonteCarloRequest, run_modes: tuple[str, ...], on_note=None) -> Plan:
     """:func:`plan_montecarlo` with the experiment's lock held (it may design, and reads design.h5)."""
     from ..design.operating import static_error_limit
     from ..identity import check_design_for_spec, spec_identity
@@ -141,8 +160,9 @@ def _plan_montecarlo(exp, out, vary, n, seeds, seed, run_modes, duration_s, stud
         df, loaded = None, load_spec(exp.spec_path)
     else:
         raise UsageError(f"{exp.results_dir}: no design.h5 and no spec to design from")
+    vary, n, seeds, seed, certificate = list(req.vary), req.n, req.seeds, req.seed, req.certificate
     dists = parse_vary(vary, loaded)  # bad arguments are refused before anything is designed
-    sim_over, dur, warm = _run_overrides(loaded.spec, duration_s)
+    sim_over, dur, warm = _run_overrides(loaded.spec, req.duration_s)
     if df is None:
         if on_note is not None:
             on_note(f"no design for {exp.name} yet: designing first")
@@ -153,7 +173,7 @@ def _plan_montecarlo(exp, out, vary, n, seeds, seed, run_modes, duration_s, stud
     check_design_for_spec(inputs, df.inputs, str(loaded.path or loaded.name), False)
     d = df.design
     raise_for_design_status(d.status, d.advice, what=f"{exp.name}: stored design is")
-    folder = study_folder(exp.results_dir, study)
+    folder = study_folder(exp.results_dir, req.study)
     version = code_version()
     spec_path = str(loaded.path.resolve()) if loaded.path else ""
     decay_limit = d.verification.decay_limit_per_s if d.verification is not None else math.nan
@@ -183,14 +203,14 @@ def _plan_montecarlo(exp, out, vary, n, seeds, seed, run_modes, duration_s, stud
                 overrides=over, K=tuple(float(k) for k in d.K), y_domain_mm=d.y_domain_mm, lam=float(d.lam),
                 decay_limit_per_s=float(decay_limit), modes=run_modes, code_version=version,
                 certificate=certificate, design_path=str(exp.design_path.resolve()),
-                traces_path=str(folder.traces_path(key).resolve()) if store_traces else ""))
+                traces_path=str(folder.traces_path(key).resolve()) if req.store_traces else ""))
     info = dict(kind="montecarlo", spec_name=loaded.name, spec=spec_path or "(text stored in design.h5)",
                 design=str(exp.design_path), design_sha256=df.design_sha256, code_version=version,
                 distributions=[x.describe() for x in dists], vary=list(vary), n=n, seeds=seeds, seed=seed,
                 modes=list(run_modes), duration_s=dur, warmup_s=warm, certificate=certificate,
                 static_error_max_mm=static_error_limit(loaded.spec), samples=len(keys), keys=keys,
                 command="dea-ic montecarlo")
-    return Plan("montecarlo", folder, params, tasks, info, store_traces, pre_failed)
+    return Plan("montecarlo", folder, params, tasks, info, req.store_traces, pre_failed)
 
 
 def plan_sweep(spec: Path, out: Path, grid: list[str], modes: str | None, duration_s: float | None, study: str,
@@ -302,4 +322,4 @@ def _run_study(plan: Plan, scheduler: str | None, workers: int | None, on_progre
     return StudyResult(folder, summary, paths, total, study["reused"], errors)
 
 
-__all__ = ["Distribution", "Plan", "StudyResult", "plan_montecarlo", "plan_sweep", "run_study"]
+__all__ = ["Distribution", "MonteCarloRequest", "Plan", "StudyResult", "plan_montecarlo", "plan_sweep", "run_study"]
