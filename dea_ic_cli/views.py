@@ -169,7 +169,7 @@ def design_lines(d, exp) -> list[str]:
     lines.append(f"build {t['build']:.2f} s, solve {t['solve']:.2f} s, verify {t['verify']:.2f} s"
                  + (f", domain search {t['domain']:.1f} s" if "domain" in t else "") + f", total {t['total']:.1f} s")
     lines.append(f"status: {DESIGN_STATUS_TEXT.get(str(d.status), str(d.status))}")
-    if d.advice:
+    if d.advice and d.designed:  # a refused design's advice is its error line (pipeline.raise_for_design_status)
         lines.append(f"advice: {d.advice}")
     if not d.designed:
         kept = (f"{show_path(exp.design_path)} (the previous good design) is unchanged and stays in use"

@@ -432,3 +432,12 @@ def test_a_symbolic_link_where_the_experiment_folder_goes_is_refused(tmp_path):
     res = run_cli(["batch", "specs", "--out", "r", "--jobs", "1"], tmp_path)
     assert res.code == 7 and "[exit 2] r/lin is a symbolic link" in res.out, res.out  # the spec's row
     assert list(outside.iterdir()) == []
+
+
+def test_a_refused_design_prints_its_advice_once(tmp_path):
+    """The advice of a refused design is its error line, not a second copy on stdout."""
+    spec = write_spec(tmp_path, "hard", FAST_DESIGN + "shaping: {M_s: 0.8}\n")
+    res = run_cli(["design", str(spec)], tmp_path)
+    assert res.code == 3
+    advice = "design.lambda = 1 is not above the shaping filter's own feedthrough"
+    assert (res.out + res.err).count(advice) == 1 and advice in res.err.strip().splitlines()[-1]
