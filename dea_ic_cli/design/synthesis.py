@@ -753,83 +753,115 @@ def _fmt_check(c: Check) -> str:
     return c.describe().replace(" -> FAILED", "")
 
 
+@dataclass
+class _Advice:
+    """The reasons (the first binds) and the changes of a failed verification's advice."""
+
+    reasons: list[str] = field(default_factory=list)
+    changes: list[str] = field(default_factory=list)
+
+    def want(self, *items: str) -> None:
+        self.changes.extend(i for i in items if i not in self.changes)
+
+
+SMALLER_GAIN = ("narrow the design domain (design.y_min_mm / y_max_mm; the secant a21 ~ 1/y makes the gain grow "
+                "as y_min falls)", "lower shaping.omega_k_rad_per_s", "raise design.lambda",
+                "weight the gain more (design.W)")
+"""The changes that ask for a smaller gain."""
+
+
 def advice_for(ver: Verification, setup: VerificationSetup) -> str:
     """The failing checks, why they fail (the first reason binds) and what to change."""
     fails = ver.failures()
-    st = setup.settings
-    fastest = float(np.abs(ver.poles_dense).max())
-    reasons: list[str] = []
-    changes: list[str] = []
+    adv = _Advice()
+    _certificate_advice(fails, adv)
+    _loop_advice(ver, setup, fails, adv)
+    _operating_advice(ver, setup, fails, adv)
+    _box_advice(ver, setup, fails, adv)
+    reasons, changes = adv.reasons, adv.changes
+    head = "verification failed: " + "; ".join(_fmt_check(c) for c in fails)
+    why = (". Binding: " + reasons[0] + (". Also: " + "; ".join(reasons[1:]) if len(reasons) > 1 else "")) \
+        if reasons else ""
+    return head + why + (". Change: " + "; ".join(changes) if changes else "")
 
+
+def _certificate_advice(fails: list[Check], adv: _Advice) -> None:
+    """Reasons from the certificate's own checks: the stored K, the LMIs at and between the grid points."""
     def has(*kinds, scopes=None):
         return bool(of_kind(fails, *kinds, scopes=scopes))
 
-    def want(*items):
-        changes.extend(i for i in items if i not in changes)
-    smaller_gain = ("narrow the design domain (design.y_min_mm / y_max_mm; the secant a21 ~ 1/y makes the gain grow "
-                    "as y_min falls)", "lower shaping.omega_k_rad_per_s", "raise design.lambda",
-                    "weight the gain more (design.W)")
     if has(Kind.K32):
-        reasons.append("the stored K is not the gain the decision variables certify (altered file or foreign writer)")
-        want("re-run 'dea-ic design'")
+        adv.reasons.append("the stored K is not the gain the decision variables certify (altered file or foreign writer)")
+        adv.want("re-run 'dea-ic design'")
     if has(Kind.LMI24, Kind.BMI19, scopes=[Scope.DESIGN_GRID]) or has(Kind.P_MIN, Kind.P1_MIN, Kind.P2_MIN, Kind.LMI27):
-        reasons.append("the solver's answer violates the LMIs at the design grid itself: a numerical failure of the "
-                       "solver, not a property of the spec")
-        want("try another design.grid_points or a larger design.lmi_margin", "relax the spec (shaping.M_s up, "
-             "shaping.omega_k_rad_per_s down, design.lambda up)")
+        adv.reasons.append("the solver's answer violates the LMIs at the design grid itself: a numerical failure of the "
+                           "solver, not a property of the spec")
+        adv.want("try another design.grid_points or a larger design.lmi_margin", "relax the spec (shaping.M_s up, "
+                 "shaping.omega_k_rad_per_s down, design.lambda up)")
     elif has(Kind.LMI24, Kind.BMI19, Kind.SPECTRAL_ABSCISSA, Kind.HINF, scopes=[Scope.DENSE_GRID]):
-        reasons.append("(24) holds on the design grid but not between its points")
-        want("increase design.grid_points")
+        adv.reasons.append("(24) holds on the design grid but not between its points")
+        adv.want("increase design.grid_points")
+
+
+def _loop_advice(ver: Verification, setup: VerificationSetup, fails: list[Check], adv: _Advice) -> None:
+    """Reasons from the sampled-data and the self-sensed rig loops."""
+    st = setup.settings
+    fastest = float(np.abs(ver.poles_dense).max())
     sampled = of_kind(fails, Kind.SAMPLED_LMI, Kind.SAMPLED_DECAY, Kind.SAMPLED_L2)
     rig = of_kind(fails, Kind.RIG_DECAY)
     noise = of_kind(fails, Kind.RIG_NOISE)
     if sampled:
         c = sampled[0]
-        reasons.append(f"the loop is too fast for control at {st.control_rate_hz:g} Hz with "
-                       f"{st.control_delay_samples} period(s) of computation delay ({_fmt_check(c)}; fastest "
-                       f"continuous closed-loop pole {fastest:.3g} rad/s = {fastest * st.Tc_s:.2f} rad per control "
-                       f"period)")
-        want(*smaller_gain, "raise simulation.control_rate_hz or lower simulation.control_delay_samples")
+        adv.reasons.append(f"the loop is too fast for control at {st.control_rate_hz:g} Hz with "
+                           f"{st.control_delay_samples} period(s) of computation delay ({_fmt_check(c)}; fastest "
+                           f"continuous closed-loop pole {fastest:.3g} rad/s = {fastest * st.Tc_s:.2f} rad per control "
+                           f"period)")
+        adv.want(*SMALLER_GAIN, "raise simulation.control_rate_hz or lower simulation.control_delay_samples")
     if rig:
         c = rig[0]
         rt_dense = ver.rig_true_feedback_decay_dense
         rt = (None if rt_dense is None else float(rt_dense.max())) if c.scope is not Scope.BOX_SAMPLES \
             else ver.uncertain_rig_true_feedback_decay
         if rt is not None and rt <= ver.decay_limit_per_s:
-            reasons.append(f"the self-sensing breaks the loop ({_fmt_check(c)}): fed the true displacement the "
-                           f"same rig loop decays (slowest {rt:.3g} 1/s), with the self-sensing chain "
-                           f"(RLS memory {st.T_s / max(1e-12, 1 - st.forgetting) * 1e3:.3g} ms, latency "
-                           f"{st.rls_latency_samples} samples, observer {st.observer_hz:g} Hz) it does not; a gain "
-                           f"too fast for its sensing is the usual cause, but a slow mode that the observer's "
-                           f"nominal model lets grow can need more feedback on the sensed displacement instead "
-                           f"(design.weight_search tries the x1 weight of W both ways)")
-            want(*smaller_gain, "or ask less of the sensing: lower simulation.control_delay_samples, a faster RLS "
-                                "estimate (sensing.forgetting lower)")
+            adv.reasons.append(f"the self-sensing breaks the loop ({_fmt_check(c)}): fed the true displacement the "
+                               f"same rig loop decays (slowest {rt:.3g} 1/s), with the self-sensing chain "
+                               f"(RLS memory {st.T_s / max(1e-12, 1 - st.forgetting) * 1e3:.3g} ms, latency "
+                               f"{st.rls_latency_samples} samples, observer {st.observer_hz:g} Hz) it does not; a gain "
+                               f"too fast for its sensing is the usual cause, but a slow mode that the observer's "
+                               f"nominal model lets grow can need more feedback on the sensed displacement instead "
+                               f"(design.weight_search tries the x1 weight of W both ways)")
+            adv.want(*SMALLER_GAIN, "or ask less of the sensing: lower simulation.control_delay_samples, a faster RLS "
+                                    "estimate (sensing.forgetting lower)")
         else:
-            reasons.append(f"the rig loop (Linear Actuator 2 through the load cell, force loop, computation delay "
-                           f"{st.control_delay_samples}) is unstable or too slow with this gain ({_fmt_check(c)})")
-            want(*smaller_gain, "lower simulation.control_delay_samples")
+            adv.reasons.append(f"the rig loop (Linear Actuator 2 through the load cell, force loop, computation delay "
+                               f"{st.control_delay_samples}) is unstable or too slow with this gain ({_fmt_check(c)})")
+            adv.want(*SMALLER_GAIN, "lower simulation.control_delay_samples")
     if noise and not (rig and not np.isfinite(noise[0].value)):
         c = noise[0]
-        reasons.append(f"the gain is too large for the measurement noise: it drives u with an RMS of {c.value:.3g} "
-                       f"of the actuation range (limit {c.limit:g}) at y = {c.where_y_mm:.2f} mm")
-        want(*smaller_gain)
+        adv.reasons.append(f"the gain is too large for the measurement noise: it drives u with an RMS of {c.value:.3g} "
+                           f"of the actuation range (limit {c.limit:g}) at y = {c.where_y_mm:.2f} mm")
+        adv.want(*SMALLER_GAIN)
+
+
+def _operating_advice(ver: Verification, setup: VerificationSetup, fails: list[Check], adv: _Advice) -> None:
+    """Reasons from the static operating points."""
+    st = setup.settings
     op_dom = of_kind(fails, Kind.OP_DOMAIN)
     op_u = of_kind(fails, Kind.OP_HEADROOM)
     if op_dom:
         c = op_dom[0]
-        reasons.append(f"for a constant force the loop settles outside the design domain ({_fmt_check(c)}, y* "
-                       f"the desired displacement): the integral action holds the estimate on the desired curve, "
-                       f"and the true actuator sits where that estimate is read (the nominal calibration Ce(y) "
-                       f"inverted on this plant's Ce, the observer's static offset)")
-        want("widen the design domain (design.y_min_mm / y_max_mm) around the true equilibria",
-             "narrow the force range or move the profile (profile.y0_star_mm, k_star) further inside the domain")
+        adv.reasons.append(f"for a constant force the loop settles outside the design domain ({_fmt_check(c)}, y* "
+                           f"the desired displacement): the integral action holds the estimate on the desired curve, "
+                           f"and the true actuator sits where that estimate is read (the nominal calibration Ce(y) "
+                           f"inverted on this plant's Ce, the observer's static offset)")
+        adv.want("widen the design domain (design.y_min_mm / y_max_mm) around the true equilibria",
+                 "narrow the force range or move the profile (profile.y0_star_mm, k_star) further inside the domain")
     if op_u:
         c = op_u[0]
-        reasons.append(f"the u that holds the loop's equilibrium leaves less than the noise margin to the actuation "
-                       f"range ({_fmt_check(c)}): u would sit at a limit and the integral action would wind up")
-        want("narrow the force range or move the profile (profile.y0_star_mm, k_star) so that the desired curve keeps "
-             "away from the 0 V and v_max static curves", "raise v_max_kV", "lower the measurement noise or the gain")
+        adv.reasons.append(f"the u that holds the loop's equilibrium leaves less than the noise margin to the actuation "
+                           f"range ({_fmt_check(c)}): u would sit at a limit and the integral action would wind up")
+        adv.want("narrow the force range or move the profile (profile.y0_star_mm, k_star) so that the desired curve keeps "
+                 "away from the 0 V and v_max static curves", "raise v_max_kV", "lower the measurement noise or the gain")
     op_err = of_kind(fails, Kind.OP_STATIC_ERROR)
     if op_err:
         c = op_err[0]
@@ -837,29 +869,29 @@ def advice_for(ver: Verification, setup: VerificationSetup) -> str:
         if ver.op_f_N is not None and ver.op_y_star_mm is not None and c.where_y_mm is not None:
             k = int(np.argmin(np.abs(np.asarray(ver.op_y_star_mm) - c.where_y_mm)))
             at = f" at f = {float(ver.op_f_N[k]):.4g} N"
-        reasons.append(f"for a constant force the self-sensed loop rests off the desired curve ({_fmt_check(c)}{at}, "
-                       f"y* the desired displacement): "
-                       f"the offset alone keeps e_i outside a settling band that narrow, so a step never settles; the "
-                       f"integral action holds the estimate "
-                       f"on y*(f), and the true actuator sits where that estimate is produced (the nominal "
-                       f"calibration Ce(y) read on this plant's Ce, the observer's static offset)")
+        adv.reasons.append(f"for a constant force the self-sensed loop rests off the desired curve ({_fmt_check(c)}{at}, "
+                           f"y* the desired displacement): "
+                           f"the offset alone keeps e_i outside a settling band that narrow, so a step never settles; the "
+                           f"integral action holds the estimate "
+                           f"on y*(f), and the true actuator sits where that estimate is produced (the nominal "
+                           f"calibration Ce(y) read on this plant's Ce, the observer's static offset)")
         if st.velocity_estimator == "observer":
-            want("use sensing.velocity_estimator: derivative (unit static gain: no observer offset)")
-        want("if the experiment tolerates the offset, raise design.static_error_max_mm")
+            adv.want("use sensing.velocity_estimator: derivative (unit static gain: no observer offset)")
+        adv.want("if the experiment tolerates the offset, raise design.static_error_max_mm")
+
+
+def _box_advice(ver: Verification, setup: VerificationSetup, fails: list[Check], adv: _Advice) -> None:
+    """The worst plant sample, when a check over the box fails."""
     if any(c.scope is Scope.BOX_SAMPLES for c in fails) and ver.worst_sample is not None and setup.samples is not None:
         if setup.design_samples is None:
             carrier = "the design for the nominal plant does not carry it"
-            want("design over the box (uncertainty.design: robust)")
+            adv.want("design over the box (uncertainty.design: robust)")
         else:
             carrier = (f"the robust design (the LMIs at {setup.design_samples.values.shape[0]} design plant samples "
                        f"besides the nominal plant) does not carry it either")
-        reasons.append(f"worst-case plant: sample {ver.worst_sample} ({setup.samples.describe(ver.worst_sample)}); "
-                       f"{carrier}")
-        want("narrow the uncertainty ranges or the design domain")
-    head = "verification failed: " + "; ".join(_fmt_check(c) for c in fails)
-    why = (". Binding: " + reasons[0] + (". Also: " + "; ".join(reasons[1:]) if len(reasons) > 1 else "")) \
-        if reasons else ""
-    return head + why + (". Change: " + "; ".join(changes) if changes else "")
+        adv.reasons.append(f"worst-case plant: sample {ver.worst_sample} ({setup.samples.describe(ver.worst_sample)}); "
+                           f"{carrier}")
+        adv.want("narrow the uncertainty ranges or the design domain")
 
 
 def reverify(loaded: LoadedSpec, certificate: Certificate, uncertainty: bool = True) -> Verification:
