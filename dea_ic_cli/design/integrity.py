@@ -68,6 +68,22 @@ def structural_findings(d: Design) -> list[Finding]:
     """
     out: list[Finding] = []
     _grid_findings("y_grid_mm", d.y_grid_mm, out)
+    _plant_findings(d, out)
+    if not (np.isfinite(d.lam) and d.lam > 0):
+        out.append(Finding("lam", f"lambda = {d.lam!r}, a positive number is required"))
+    _gain_findings(d, out)
+    ver = d.verification
+    if ver is not None:
+        _grid_findings("verification/y_dense_mm", ver.y_dense_mm, out)
+        if ver.passed != all(c.passed for c in ver.checks) or not ver.checks:
+            out.append(Finding("verification/passed", "does not agree with its checks"))
+        if d.status == DesignStatus.DESIGNED and not ver.passed:
+            out.append(Finding("status", "is 'designed' although the stored verification did not pass"))
+    return out
+
+
+def _plant_findings(d: Design, out: list[Finding]) -> None:
+    """The augmented plant against the design grid, the state names and the normalisation."""
     n_m = len(d.state_names)
     if d.aug.C_ma.shape[0] != n_m or len(d.state_units) != n_m:
         out.append(Finding("state_names", f"{n_m} measurable states, but {len(d.state_units)} units and "
@@ -80,8 +96,11 @@ def structural_findings(d: Design) -> list[Finding]:
         if v is not None and np.shape(v) != (n_a,):
             out.append(Finding(f"normalisation/{name}", f"has shape {np.shape(v)}, ({n_a},) expected for {n_a} "
                                                         f"augmented states"))
-    if not (np.isfinite(d.lam) and d.lam > 0):
-        out.append(Finding("lam", f"lambda = {d.lam!r}, a positive number is required"))
+
+
+def _gain_findings(d: Design, out: list[Finding]) -> None:
+    """The gain and the decision variables: present when designed, of their shapes, finite."""
+    n_m = len(d.state_names)
     if d.status == DesignStatus.DESIGNED:
         for name in ("K", "K_tilde", "gamma", "norm_KW", "P1", "P2", "Y", "verification"):
             if getattr(d, name) is None:
@@ -100,14 +119,6 @@ def structural_findings(d: Design) -> list[Finding]:
         v = getattr(d, name)
         if v is not None and not (np.isfinite(v) and v >= 0):
             out.append(Finding(name, f"is {v!r}, a finite non-negative number is required"))
-    ver = d.verification
-    if ver is not None:
-        _grid_findings("verification/y_dense_mm", ver.y_dense_mm, out)
-        if ver.passed != all(c.passed for c in ver.checks) or not ver.checks:
-            out.append(Finding("verification/passed", "does not agree with its checks"))
-        if d.status == DesignStatus.DESIGNED and not ver.passed:
-            out.append(Finding("status", "is 'designed' although the stored verification did not pass"))
-    return out
 
 
 def stored_certificate_checks(d: Design) -> tuple[Check, ...]:

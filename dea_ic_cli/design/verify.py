@@ -757,29 +757,7 @@ def _uncertain(setup: VerificationSetup, smp: PlantSample, K: np.ndarray, y: np.
         scale = abs(nominal_abscissa) if name == "spectral_abscissa" else abs(lim)
         margins.append((lim - v) / max(float(scale), 1e-300))
     worst_of = [int(np.argmax(worst_by_sample[:, i])) for i in range(nm)]
-    op_arrays: dict = {}
-    ops_ok = [o for o in op_results if o is not None]
-    if ops_ok and len(ops_ok) == S:
-        opw = np.array([[v for v, _ in _op_worst(o)] for o in ops_ok])  # (S, len(OP_METRICS))
-        opy = np.array([[w for _, w in _op_worst(o)] for o in ops_ok])
-        width = setup.y_domain_mm[1] - setup.y_domain_mm[0]
-        limits = op_limits(ops_ok[0])
-        for i, name in enumerate(OP_METRICS):
-            kind, lim = OP_KINDS[name], limits[name]
-            j = int(np.argmin(opw[:, i])) if kind.decl.relation is Relation.GE else int(np.argmax(opw[:, i]))
-            v = float(opw[j, i])
-            checks.append(Check(kind, Scope.BOX_SAMPLES, v, lim, S, float(opy[j, i]) if np.isfinite(opy[j, i]) else None))
-            # relative margins: the domain excess against the domain's width (its limit is a tolerance),
-            # the headroom is already a fraction, the static error against its limit
-            margins.append((lim - v) / width if name == "op_domain_mm" else
-                           v - lim if name == "op_u_headroom" else (lim - v) / lim)
-            worst_of.append(j)
-        op_arrays = dict(uncertain_op_worst_by_sample=opw, uncertain_op_y_by_sample=opy,
-                         uncertain_op_worst=np.stack([np.max([o.domain_excess_mm for o in ops_ok], axis=0),
-                                                      np.min([o.u_headroom for o in ops_ok], axis=0),
-                                                      np.max([o.static_error_mm for o in ops_ok], axis=0)]),
-                         uncertain_op_drivers=np.array([spearman(smp.values, opw[:, i])
-                                                        for i in range(len(OP_METRICS))]))
+    op_arrays = _uncertain_operating(setup, smp, op_results, checks, margins, worst_of)
     binding = int(np.argmin(margins))
     worst = worst_of[binding]
     drivers = np.array([spearman(smp.values, worst_by_sample[:, i]) for i in range(nm)])
@@ -797,6 +775,35 @@ def _uncertain(setup: VerificationSetup, smp: PlantSample, K: np.ndarray, y: np.
                   uncertain_drivers=drivers, uncertain_calibration_bias_mm=bias, worst_sample=worst,
                   uncertain_rig_true_feedback_decay=rig_true, **op_arrays)
     return checks, arrays
+
+
+def _uncertain_operating(setup: VerificationSetup, smp: PlantSample, op_results: list[OperatingResult | None],
+                         checks: list[Check], margins: list[float], worst_of: list[int]) -> dict:
+    """The operating-point checks over the sample (appended to ``checks``, with their relative
+    margins and worst samples) and the arrays behind them; nothing when a sample has no force range."""
+    S = smp.size
+    ops_ok = [o for o in op_results if o is not None]
+    if not ops_ok or len(ops_ok) != S:
+        return {}
+    opw = np.array([[v for v, _ in _op_worst(o)] for o in ops_ok])  # (S, len(OP_METRICS))
+    opy = np.array([[w for _, w in _op_worst(o)] for o in ops_ok])
+    width = setup.y_domain_mm[1] - setup.y_domain_mm[0]
+    limits = op_limits(ops_ok[0])
+    for i, name in enumerate(OP_METRICS):
+        kind, lim = OP_KINDS[name], limits[name]
+        j = int(np.argmin(opw[:, i])) if kind.decl.relation is Relation.GE else int(np.argmax(opw[:, i]))
+        v = float(opw[j, i])
+        checks.append(Check(kind, Scope.BOX_SAMPLES, v, lim, S, float(opy[j, i]) if np.isfinite(opy[j, i]) else None))
+        # relative margins: the domain excess against the domain's width (its limit is a tolerance),
+        # the headroom is already a fraction, the static error against its limit
+        margins.append((lim - v) / width if name == "op_domain_mm" else
+                       v - lim if name == "op_u_headroom" else (lim - v) / lim)
+        worst_of.append(j)
+    return dict(uncertain_op_worst_by_sample=opw, uncertain_op_y_by_sample=opy,
+                uncertain_op_worst=np.stack([np.max([o.domain_excess_mm for o in ops_ok], axis=0),
+                                             np.min([o.u_headroom for o in ops_ok], axis=0),
+                                             np.max([o.static_error_mm for o in ops_ok], axis=0)]),
+                uncertain_op_drivers=np.array([spearman(smp.values, opw[:, i]) for i in range(len(OP_METRICS))]))
 
 
 # ---------------------------------------------------------------------------------------------
