@@ -560,29 +560,9 @@ def design_on_domain(ctx: ModelContext, domain_mm: tuple[float, float], grid_poi
                                      refine=0.0, total=time.perf_counter() - t0),
                       advice=structural[1], infeasible_points_mm=tuple(float(v) for v in y),
                       formulation="sampled" if formulation == "sampled" else "continuous")
-    runs = [_synthesise(setup, norm0, W, sampled=formulation == "sampled")]
-    note = ""
-    if formulation == "auto" and runs[0].solved and runs[0].ver is not None and _sampled_failures(runs[0].ver):
-        failed = _sampled_failures(runs[0].ver)[0].describe().replace(" -> FAILED", "")
-        second = _synthesise(setup, norm0, W, sampled=True)
-        runs.append(second)
-        if second.solved:
-            note = (f"the continuous design failed the sampled-data check ({failed}): designed again with the "
-                    f"sampled-data condition at {setup.settings.control_rate_hz:g} Hz with "
-                    f"{setup.settings.control_delay_samples} period(s) of delay")
-        else:
-            note = (f"the continuous design failed the sampled-data check ({failed}), and the sampled-data "
-                    f"formulation is {second.sol.outcome.replace('_', ' ')} on this domain")
-    chosen = runs[-1] if runs[-1].solved else runs[0]
-    search = None
-    i_w = list(aug.state_names[:aug.n_m]).index(WEIGHT_STATE) if WEIGHT_STATE in aug.state_names[:aug.n_m] else -1
-    if weight_search and i_w >= 0 and chosen.solved and chosen.ver is not None and triggers_search(chosen.ver):
-        search, found, ran = _search_weight(setup, norm0, W, i_w, chosen)
-        runs += ran
-        if found is not None:
-            chosen = found
+    runs, note = _formulate(setup, norm0, W, formulation)
+    chosen, search = _with_weight_search(setup, norm0, W, runs, weight_search)
     attempts = [a for r in runs for a in r.attempts]
-    builds = [b for r in runs for b in r.builds]
     sol, norm = chosen.sol, chosen.norm
     W_used = W if chosen.cert is None else chosen.cert.W
     common: dict[str, Any] = dict(lam=lam, W=W_used, normalisation=norm, y_grid_mm=y, aug=aug, attempts=tuple(attempts),
@@ -591,30 +571,10 @@ def design_on_domain(ctx: ModelContext, domain_mm: tuple[float, float], grid_poi
                   formulation="sampled" if chosen.sampled else "continuous", formulation_note=note,
                   design_samples=None if setup.design_samples is None else setup.design_samples.values,
                   weight_search=search)
-    verify_s = float(sum(r.ver.timings_s.get("total", 0.0) for r in runs if r.ver is not None))
-
     def timings(refine_s: float = 0.0) -> dict[str, float]:
-        return dict(model=t_model - t0, build=float(sum(builds)),
-                    compile=float(np.nansum([a.compile_s for a in attempts])),
-                    solver=float(np.nansum([a.solver_s for a in attempts])),
-                    solve=float(sum(a.solve_s for a in attempts)),
-                    verify=verify_s, refine=refine_s, total=time.perf_counter() - t0)
+        return _timings(runs, t0, t_model, refine_s)
     if not chosen.solved or chosen.cert is None or chosen.ver is None or sol.gamma is None:
-        if sol.outcome == INFEASIBLE:
-            bad: list[float]
-            if chosen.sampled:
-                min_lam, bad = None, []
-                advice = (f"the sampled-data condition at {setup.settings.control_rate_hz:g} Hz with "
-                          f"{setup.settings.control_delay_samples} period(s) of delay cannot hold together with (24) "
-                          f"on this domain: narrow the domain, lower shaping.omega_k_rad_per_s, raise design.lambda, "
-                          f"or raise simulation.control_rate_hz")
-            else:
-                min_lam, bad, advice = _diagnose(aug, norm0, lam, W, margin)
-        else:
-            min_lam, bad = None, []
-            tried = "; ".join(f"{a.solver} [{a.settings}] -> {a.status}" for a in attempts)
-            advice = (f"no solver reached an answer (tried: {tried}); try a coarser or finer grid "
-                      f"(design.grid_points), a narrower domain, or a larger design.lmi_margin")
+        min_lam, bad, advice = _unsolved_advice(chosen, setup, attempts, norm0, W, margin)
         return Design(status=DesignStatus(sol.outcome), K=None, K_tilde=None, gamma=None, norm_KW=None, P1=None,
                       P2=None, Y=None, verification=None, timings_s=timings(), advice=advice, min_lambda=min_lam,
                       infeasible_points_mm=tuple(bad), **common)
@@ -622,20 +582,14 @@ def design_on_domain(ctx: ModelContext, domain_mm: tuple[float, float], grid_poi
     ver, cert, K, K_tilde = chosen.ver, chosen.cert, chosen.K, chosen.K_tilde
     assert K is not None and K_tilde is not None  # a solved synthesis has its gain
     status = DESIGNED if ver.passed else VERIFICATION_FAILED
-    advice = "" if ver.passed else advice_for(ver, setup)
-    if not ver.passed and note:
-        advice += f". Formulation (auto): {note}"
-    if not ver.passed and search is not None:
-        advice += f". {search.explain()}"
+    advice = "" if ver.passed else _failed_advice(ver, setup, note, search)
     result: dict[str, Any] = dict(K=K if ver.passed else None, K_candidate=None if ver.passed else K, K_tilde=K_tilde,
                   gamma=sol.gamma, norm_KW=norm_KW(K_tilde, W_used), P1=sol.P1, P2=sol.P2, Y=sol.Y, verification=ver,
                   Pt=sol.Pt, G21=sol.G21, G2=sol.G2)
-    refinement = None
     t_ver = time.perf_counter()
-    if ver.passed and refine:
-        refinement = refine_design(setup, cert)
-        if refinement.improved:
-            result.update(refined_result(refinement, cert))
+    refinement = refine_design(setup, cert) if ver.passed and refine else None
+    if refinement is not None and refinement.improved:
+        result.update(refined_result(refinement, cert))
     t_ref = time.perf_counter()
     worst_statics, worst_label, worst_warnings = _worst_plant_statics(setup, result["verification"], profile,
                                                                       ctx.f_range, v_max, ctx.scan)
@@ -643,6 +597,76 @@ def design_on_domain(ctx: ModelContext, domain_mm: tuple[float, float], grid_poi
     return Design(status=status, timings_s=timings(t_ref - t_ver), advice=advice,
                   worst_statics=worst_statics, worst_plant_label=worst_label, refinement=refinement,
                   **result, **common)
+
+
+def _timings(runs: list[_Synthesis], t0: float, t_model: float, refine_s: float) -> dict[str, float]:
+    """Wall times of a design's phases, from ``t0``: model, build, compile, solver, solve, verify, refine, total."""
+    attempts = [a for r in runs for a in r.attempts]
+    return dict(model=t_model - t0, build=float(sum(b for r in runs for b in r.builds)),
+                compile=float(np.nansum([a.compile_s for a in attempts])),
+                solver=float(np.nansum([a.solver_s for a in attempts])), solve=float(sum(a.solve_s for a in attempts)),
+                verify=float(sum(r.ver.timings_s.get("total", 0.0) for r in runs if r.ver is not None)),
+                refine=refine_s, total=time.perf_counter() - t0)
+
+
+def _formulate(setup: VerificationSetup, norm0: Normalisation, W: np.ndarray,
+               formulation: str) -> tuple[list[_Synthesis], str]:
+    """The syntheses of ``design.formulation`` (one, or two for 'auto' when the continuous gain
+    fails a sampled-data check) and the note that says why a second was run."""
+    runs = [_synthesise(setup, norm0, W, sampled=formulation == "sampled")]
+    first = runs[0]
+    if formulation != "auto" or not first.solved or first.ver is None or not _sampled_failures(first.ver):
+        return runs, ""
+    failed = _sampled_failures(first.ver)[0].describe().replace(" -> FAILED", "")
+    second = _synthesise(setup, norm0, W, sampled=True)
+    runs.append(second)
+    st = setup.settings
+    if second.solved:
+        return runs, (f"the continuous design failed the sampled-data check ({failed}): designed again with the "
+                      f"sampled-data condition at {st.control_rate_hz:g} Hz with {st.control_delay_samples} "
+                      f"period(s) of delay")
+    return runs, (f"the continuous design failed the sampled-data check ({failed}), and the sampled-data "
+                  f"formulation is {second.sol.outcome.replace('_', ' ')} on this domain")
+
+
+def _with_weight_search(setup: VerificationSetup, norm0: Normalisation, W: np.ndarray, runs: list[_Synthesis],
+                        weight_search: bool) -> tuple[_Synthesis, WeightSearch | None]:
+    """The synthesis the design keeps (the last one that solved, else the first), after the weight
+    search when it is asked for and its trigger holds; the search's runs are appended to ``runs``."""
+    chosen = runs[-1] if runs[-1].solved else runs[0]
+    names = list(setup.aug_grid.state_names[:setup.aug_grid.n_m])
+    if not (weight_search and WEIGHT_STATE in names and chosen.solved and chosen.ver is not None
+            and triggers_search(chosen.ver)):
+        return chosen, None
+    search, found, ran = _search_weight(setup, norm0, W, names.index(WEIGHT_STATE), chosen)
+    runs += ran
+    return (found if found is not None else chosen), search
+
+
+def _unsolved_advice(chosen: _Synthesis, setup: VerificationSetup, attempts: list[Attempt], norm0: Normalisation,
+                     W: np.ndarray, margin: float) -> tuple[float | None, list[float], str]:
+    """(smallest lambda, infeasible points, advice) of a synthesis that did not solve."""
+    st = setup.settings
+    if chosen.sol.outcome != INFEASIBLE:
+        tried = "; ".join(f"{a.solver} [{a.settings}] -> {a.status}" for a in attempts)
+        return None, [], (f"no solver reached an answer (tried: {tried}); try a coarser or finer grid "
+                          f"(design.grid_points), a narrower domain, or a larger design.lmi_margin")
+    if chosen.sampled:
+        return None, [], (f"the sampled-data condition at {st.control_rate_hz:g} Hz with {st.control_delay_samples} "
+                          f"period(s) of delay cannot hold together with (24) on this domain: narrow the domain, "
+                          f"lower shaping.omega_k_rad_per_s, raise design.lambda, or raise simulation.control_rate_hz")
+    return _diagnose(setup.aug_grid, norm0, setup.spec.design.lambda_, W, margin)
+
+
+def _failed_advice(ver: Verification, setup: VerificationSetup, note: str, search: WeightSearch | None) -> str:
+    """The advice of a solved design that failed its verification, with the formulation's note and
+    what the weight search tried."""
+    advice = advice_for(ver, setup)
+    if note:
+        advice += f". Formulation (auto): {note}"
+    if search is not None:
+        advice += f". {search.explain()}"
+    return advice
 
 
 def _search_weight(setup: VerificationSetup, norm0: Normalisation, W: np.ndarray, i_w: int,
