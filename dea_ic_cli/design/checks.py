@@ -4,8 +4,8 @@ Every check of :mod:`.verify` (and of :mod:`.integrity`) has a *kind*, declared 
 :data:`KINDS`: its label, unit, relation, how its limit is obtained and the group it belongs to.
 A :class:`Check` carries its kind and its *scope* (the points or plants its value is the worst of);
 its name is made from the two, and whether it passed follows from the kind's relation applied to
-its value and limit.  Code that needs a particular check (advice, weight search, figures, page,
-studies) finds it by kind (:func:`find`, :func:`of_kind`), never by its text.
+its value and limit.  Code that needs a particular check (advice, weight search, figures, page)
+finds it by kind (:func:`find`, :func:`of_kind`, :func:`of_group`), never by its text.
 """
 
 from __future__ import annotations
