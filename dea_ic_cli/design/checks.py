@@ -211,9 +211,9 @@ def of_group(checks: Iterable[Check], *groups: Group) -> list[Check]:
     return [c for c in checks if c.kind.decl.group in groups]
 
 
-def find(checks: Iterable[Check], kind: Kind, scopes: Iterable[Scope] | None = None) -> Check | None:
-    """The first check of ``kind`` (in ``scopes`` when given), or None."""
-    found = of_kind(checks, kind, scopes=scopes)
+def find(checks: Iterable[Check], *kinds: Kind, scopes: Iterable[Scope] | None = None) -> Check | None:
+    """The first check of any of ``kinds`` (in ``scopes`` when given), or None."""
+    found = of_kind(checks, *kinds, scopes=scopes)
     return found[0] if found else None
 
 

@@ -125,15 +125,16 @@ def triggers_search(ver: Verification) -> bool:
 
 
 def rig_shortfall(ver: Verification | None) -> float:
-    """How far the rig-loop checks miss: the largest relative excess (value - limit) / |limit| of the
-    failing decay checks, else of the failing noise checks; 0 when they pass, inf without a verification.
+    """How far the rig-loop checks miss: the largest relative excess (:meth:`~.checks.Check.excess`,
+    (value - limit) / |limit|) of the failing decay checks, else of the failing noise checks; 0 when
+    they pass, inf without a verification.
 
     The decay comes first: an unstable loop has no stationary noise (its noise check reads inf)."""
     if ver is None:
         return math.inf
     fails = rig_failures(ver)
     for kind in (Kind.RIG_DECAY, Kind.RIG_NOISE):
-        ex = [(c.value - c.limit) / max(abs(c.limit), 1e-300) for c in of_kind(fails, kind)]
+        ex = [c.excess() for c in of_kind(fails, kind)]
         if ex:
             return float(max(ex))
     return 0.0

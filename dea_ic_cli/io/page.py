@@ -16,7 +16,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from ..design.checks import Kind, Scope, of_kind
+from ..design.checks import Kind, Scope, find
 from ..errors import ResultFileError
 from ..workspace import DESIGN_FILE, FIGURES_DIR, TRACES_FILE
 
@@ -124,8 +124,7 @@ def _margins_table(designs: dict[str, Any]) -> str:
         v = None if d is None else d.verification
         cells = [f'<td class="text"><a href="#{_e(name)}">{_e(name)}</a></td>']
         for kinds, _ in MARGIN_CHECKS:
-            found = [] if v is None else of_kind(v.checks, *kinds, scopes=[Scope.DENSE_GRID])
-            c = found[0] if found else None
+            c = None if v is None else find(v.checks, *kinds, scopes=[Scope.DENSE_GRID])
             if c is None:
                 cells.append("<td></td>")
                 continue
