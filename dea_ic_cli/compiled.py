@@ -26,7 +26,7 @@ from typing import Any
 
 import numba
 
-from .provenance import CORE_PACKAGES, source_sha256
+from .provenance import core_package_sources, source_sha256
 
 log = logging.getLogger(__name__)
 
@@ -42,8 +42,7 @@ that every module that compiles code is covered)."""
 def compiled_sources() -> list[Path]:
     """Every file the cache key covers: this module, the core packages and COMPILED_ELSEWHERE."""
     root = Path(__file__).parent
-    core = sorted(p for pkg in CORE_PACKAGES for p in (root / pkg).rglob("*.py"))
-    return [Path(__file__), *core, *(root / f for f in COMPILED_ELSEWHERE)]
+    return [Path(__file__), *core_package_sources(root), *(root / f for f in COMPILED_ELSEWHERE)]
 
 
 @lru_cache(maxsize=1)

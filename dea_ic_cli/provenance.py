@@ -30,9 +30,14 @@ CORE_MODULES = ("spec.py", "io/hdf5.py", "io/mapper.py")
 FIGURE_MODULES = ("io/figures.py",)
 
 
+def core_package_sources(root: Path = PACKAGE_ROOT) -> list[Path]:
+    """Every .py file of the core packages, sorted."""
+    return sorted(p for pkg in CORE_PACKAGES for p in (root / pkg).rglob("*.py"))
+
+
 def core_sources(root: Path = PACKAGE_ROOT) -> list[Path]:
     """The files :func:`code_version` covers, in a fixed order."""
-    return sorted(p for pkg in CORE_PACKAGES for p in (root / pkg).rglob("*.py")) + [root / m for m in CORE_MODULES]
+    return core_package_sources(root) + [root / m for m in CORE_MODULES]
 
 
 def source_sha256(files: Iterable[Path], root: Path = PACKAGE_ROOT, salt: str = "") -> str:
