@@ -563,6 +563,15 @@ def _worst(values: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     return float(v[k]), float(y[k])
 
 
+def continuous_checks(alpha: np.ndarray, hinf: np.ndarray, y_mm: np.ndarray, lam: float, scope: Scope) -> list[Check]:
+    """The frozen continuous loop's checks on the points ``y_mm``: spectral abscissa < 0, H-inf f -> z <= lambda."""
+    out = []
+    for kind, values, limit in ((Kind.SPECTRAL_ABSCISSA, alpha, 0.0), (Kind.HINF, hinf, lam)):
+        v, w = _worst(values, y_mm)
+        out.append(Check(kind, scope, v, limit, y_mm.size, w))
+    return out
+
+
 def loop_checks(res: LoopResult, y_mm: np.ndarray, decay_limit: float, lam: float, u_range: float,
                 scope: Scope = Scope.DENSE_GRID) -> list[Check]:
     """The pass/fail checks of one plant's loop metrics on the points ``y_mm`` (of ``scope``)."""
@@ -666,10 +675,7 @@ def plant_checks(setup: VerificationSetup, K: np.ndarray, truth: Plant, lam: flo
     yd = setup.aug_dense.y_mm if y_mm is None else np.asarray(y_mm, dtype=float)
     scope = Scope.DENSE_GRID if y_mm is None else Scope.POINTS
     _, alpha, hinf = continuous_loop(truth, setup.profile, setup.shaping, K, yd)
-    checks = []
-    for kind, values, limit in ((Kind.SPECTRAL_ABSCISSA, alpha, 0.0), (Kind.HINF, hinf, lam)):
-        v, w = _worst(values, yd)
-        checks.append(Check(kind, scope, v, limit, yd.size, w))
+    checks = continuous_checks(alpha, hinf, yd, lam, scope)
     if sensing_noise is None:
         from ..sensing.linear import measure_sensing_noise
 
@@ -826,10 +832,7 @@ def verify_design(setup: VerificationSetup, cert: Certificate, uncertainty: bool
 
     yd = aug_dense.y_mm
     poles, alpha, hinf = continuous_loop(setup.plant, setup.profile, setup.shaping, K, yd)
-    k = int(np.argmax(alpha))
-    checks.append(Check(Kind.SPECTRAL_ABSCISSA, Scope.DENSE_GRID, float(alpha[k]), 0.0, yd.size, float(yd[k])))
-    k = int(np.argmax(hinf))
-    checks.append(Check(Kind.HINF, Scope.DENSE_GRID, float(hinf[k]), lam, yd.size, float(yd[k])))
+    checks += continuous_checks(alpha, hinf, yd, lam, Scope.DENSE_GRID)
     checks.append(check_gain_bound(cert))
     timings["certificate"] = time.perf_counter() - t0
 
